@@ -1,0 +1,1 @@
+"""Kinematics of the MiniARM read from its MJCF, MMC and mink inverse kinematics, cell tables."""

@@ -1,0 +1,1 @@
+"""The checkerboard task and its learners, in plain numpy (no MuJoCo, no hardware)."""
