@@ -1,0 +1,79 @@
+import json
+
+import mujoco
+import pytest
+
+from minarm_mj.cli import main
+
+
+def run_json(capsys, argv):
+    code = main(argv)
+    return code, json.loads(capsys.readouterr().out)
+
+
+def test_model_info_json(capsys):
+    code, doc = run_json(capsys, ["model", "--info", "--json", "--rows", "3", "--cols", "3"])
+    assert code == 0
+    assert (doc["rows"], doc["cols"], doc["pitch"]) == (3, 3, 0.04)
+    assert len(doc["cell_centres"]) == 9 and doc["tip_site"] == "tip"
+    assert [j["name"] for j in doc["joints"]][:2] == ["shoulder_yaw", "shoulder_pitch"]
+
+
+def test_model_export(tmp_path, capsys):
+    path = tmp_path / "scene.xml"
+    assert main(["model", "--export", str(path)]) == 0
+    assert mujoco.MjModel.from_xml_path(str(path)).nsensor == 8
+
+
+@pytest.mark.parametrize("solver", ["mmc", "mink"])
+def test_ik_all_cells(capsys, solver):
+    code, doc = run_json(capsys, ["ik", "--solver", solver, "--json"])
+    assert code == 0 and len(doc) == 8
+    for item in doc:
+        assert set(item) == {
+            "target",
+            "q",
+            "converged",
+            "iterations",
+            "error_mm",
+            "tilt_deg",
+            "time_ms",
+        }
+        assert item["converged"] and item["error_mm"] < 1.0 and item["tilt_deg"] < 5.0
+
+
+def test_ik_unreachable_target_exits_3(tmp_path, capsys):
+    csv = tmp_path / "t.csv"
+    csv.write_text("x,y,z\n0.22,0.0,0.03\n0.7,0.0,0.0\n")
+    code, doc = run_json(capsys, ["ik", "--targets", str(csv), "--pointer-free", "--json"])
+    assert code == 3
+    assert [d["converged"] for d in doc] == [True, False]
+    assert doc[1]["error_mm"] > 200
+
+
+@pytest.mark.parametrize(
+    "text", ["a,b,c\n1,2,3\n", "x,y,z\n1,2\n", "x,y,z\n1,2,zz\n", "x,y,z\n", "x,y,z\n1,nan,3\n"]
+)
+def test_ik_malformed_targets_exit_2_in_one_line(tmp_path, capsys, text):
+    csv = tmp_path / "t.csv"
+    csv.write_text(text)
+    assert main(["ik", "--targets", str(csv), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("minarm ik: error:") and err.count("\n") == 1
+
+
+def test_bad_options_exit_2(capsys):
+    assert main(["ik", "--rows", "0"]) == 2
+    assert main(["model", "--info", "--origin", "1"]) == 2
+    assert main(["ik", "--targets", "/nonexistent.csv"]) == 2
+    with pytest.raises(SystemExit) as info:
+        main(["ik", "--solver", "jacobian"])
+    assert info.value.code == 2
+
+
+def test_run_moves_through_cells_and_writes_png(tmp_path, capsys):
+    png = tmp_path / "scene.png"
+    code = main(["run", "--out", str(png), "--move-time", "0.5", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and png.stat().st_size > 1000
+    assert summary["cells"] == 8 and summary["tip_xy_error_mm_max"] < 1.0
