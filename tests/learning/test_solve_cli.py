@@ -1,0 +1,99 @@
+"""`minarm solve`: JSON fields, the human line, and one-line exit-2 errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from minarm_mj.cli import main
+
+CONFIG_A_PATH = [[3, 0], [3, 1], [2, 0], [1, 1], [0, 0]]
+
+
+def solve_json(capsys: pytest.CaptureFixture[str], *extra: str) -> dict:
+    rc = main(["solve", "--board", "BW/WB/BW/WB", "--start", "3,0", "--json", *extra])
+    out = capsys.readouterr().out
+    assert rc == 0
+    return json.loads(out)
+
+
+@pytest.mark.parametrize("method", ["exact", "aco"])
+def test_json_fields_on_config_a(capsys: pytest.CaptureFixture[str], method: str) -> None:
+    summary = solve_json(capsys, "--method", method, "--seed", "0")
+    assert summary["path"] == CONFIG_A_PATH
+    assert summary["return"] == -7.0
+    assert math.isclose(summary["length"], 1 + 3 * math.sqrt(2))
+    assert summary["n_s"] == 1.0
+    assert math.isclose(summary["l_t"], 3 * math.sqrt(2) / 4)
+    assert summary["time_ms"] > 0
+
+
+def test_length_objective_and_start_first(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["solve", "--board", "BBB/WWW", "--start", "1,2", "--objective", "length", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert summary["path"][0] == [1, 2]
+    assert sorted(map(tuple, summary["path"][1:])) == [(0, 0), (0, 1), (0, 2)]
+    assert math.isclose(summary["length"], 3.0)
+
+
+def test_human_line_without_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["solve", "--board", "BW/WB/BW/WB", "--start", "3,0"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1
+    assert "(3,0) -> (3,1) -> (2,0) -> (1,1) -> (0,0)" in out and "return -7" in out
+
+
+@pytest.mark.parametrize(
+    ("board", "start", "message"),
+    [
+        ("BX/WB", "0,0", "bad character 'X'"),
+        ("BW/WB", "2,0", "outside the 2x2 board"),
+        ("BW/WB", "1", "expected R,C"),
+        ("BW/WW", "0,0", "no black cell left"),
+        ("WW/WW", "0,1", "no black cell left"),
+        ("/".join(["BBBBB"] * 5), "2,2", "at most 18 targets"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], board: str, start: str, message: str
+) -> None:
+    assert main(["solve", "--board", board, "--start", start, "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith("minarm solve: error: ") and message in captured.err
+    assert captured.err.count("\n") == 1
+
+
+def test_unknown_method_exits_2() -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["solve", "--board", "BW", "--start", "0,1", "--method", "greedy"])
+    assert info.value.code == 2
+
+
+def test_entry_point_in_a_real_process() -> None:
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "minarm_mj.cli",
+            "solve",
+            "--board",
+            "bw/wb/bw/wb",
+            "--start",
+            "3,0",
+            "--method",
+            "aco",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["path"] == CONFIG_A_PATH
