@@ -1,0 +1,239 @@
+"""The shared agent interface and the pieces the tabular learners have in common.
+
+Every learner sees only states, actions and rewards of real transitions (`observe`); it never
+sees the reward formula or the environment. `version` grows whenever the greedy policy may
+have changed, so the training loop re-checks the greedy path only then. `state_arrays` /
+`load_arrays` carry the whole learner state as plain numpy arrays (NPZ without pickle), which
+is what checkpoints and run folders store.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from learning.board import Board, BoardSpecError, State
+
+# A dense table holds n_cells * 2**n_cells * n_cells floats; past this many cells use a
+# sparse table (10 cells: 0.8 MB dense, 12 cells: 14 MB).
+DENSE_AUTO_CELLS = 10
+# Refuse a dense table above this many entries (16 cells would need 8.6 GB).
+DENSE_MAX_ENTRIES = 1 << 26
+
+
+class AgentStateError(ValueError):
+    """Stored learner arrays that do not belong to this learner or are damaged."""
+
+
+class Agent(ABC):
+    """A learner for the checkerboard task; `params` are its (JSON-able) hyper-parameters."""
+
+    name: ClassVar[str]
+    defaults: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, board: Board, seed: int, **params: Any) -> None:
+        unknown = set(params) - set(self.defaults)
+        if unknown:
+            raise ValueError(
+                f"{self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
+                f"known: {', '.join(sorted(self.defaults)) or 'none'}"
+            )
+        self.board = board
+        self.seed = int(seed)
+        self.params: dict[str, Any] = {**self.defaults, **params}
+        self._version = 0
+        self.real_steps = 0  # real transitions observed
+
+    @property
+    def version(self) -> int:
+        """Grows whenever the greedy policy may have changed."""
+        return self._version
+
+    def can_represent(self, board: Board) -> bool:
+        """Tables over the full state space of one geometry hold any colouring of it."""
+        return board.rows == self.board.rows and board.cols == self.board.cols
+
+    def begin_episode(self, state: State) -> None:  # noqa: B027  (optional hook)
+        """Called with the start state before the first real action of an episode."""
+
+    @abstractmethod
+    def act(self, state: State, greedy: bool = False) -> int:
+        """The action to take in `state` (exploring unless `greedy`)."""
+
+    @abstractmethod
+    def greedy_action(self, state: State) -> int: ...
+
+    @abstractmethod
+    def observe(
+        self, state: State, action: int, reward: float, next_state: State, done: bool
+    ) -> None:
+        """Learn from one real transition."""
+
+    @abstractmethod
+    def state_arrays(self) -> dict[str, np.ndarray]: ...
+
+    @abstractmethod
+    def load_arrays(self, arrays: Mapping[str, np.ndarray]) -> None: ...
+
+    def q_matrix(self) -> np.ndarray | None:
+        """(n_actions, n_states) action values for the paper's Figs. 13-14, if tabular."""
+        return None
+
+
+def rng_to_array(rng: random.Random) -> np.ndarray:
+    """Mersenne Twister state as uint64 (625 words + version): no pickle needed."""
+    version, internal, gauss = rng.getstate()
+    if gauss is not None:
+        raise ValueError("rng holds a cached gauss value; it cannot be stored")
+    return np.array([version, *internal], dtype=np.uint64)
+
+
+def rng_from_array(array: np.ndarray) -> random.Random:
+    a = np.asarray(array)
+    if a.shape != (626,) or a.dtype != np.uint64:
+        raise AgentStateError("rng state must be 626 uint64 words")
+    rng = random.Random()
+    try:
+        rng.setstate((int(a[0]), tuple(int(x) for x in a[1:]), None))
+    except (ValueError, TypeError) as exc:
+        raise AgentStateError(f"bad rng state: {exc}") from None
+    return rng
+
+
+def require_array(
+    arrays: Mapping[str, np.ndarray], key: str, kind: str, shape: tuple[int | None, ...]
+) -> np.ndarray:
+    """One stored array, checked for its numpy kind letter ('f', 'i', 'u', 'b'), shape
+    (None = any length) and finiteness."""
+    if key not in arrays:
+        raise AgentStateError(f"agent state lacks array {key!r}")
+    a = np.asarray(arrays[key])
+    if a.dtype.kind != kind or a.ndim != len(shape):
+        raise AgentStateError(f"agent array {key!r} has dtype {a.dtype} and {a.ndim} dims")
+    if any(want is not None and got != want for got, want in zip(a.shape, shape, strict=True)):
+        raise AgentStateError(f"agent array {key!r} has shape {a.shape}, expected {shape}")
+    if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        raise AgentStateError(f"agent array {key!r} holds non-finite values")
+    return a
+
+
+class QTable:
+    """Action values Q(s, a): dense numpy rows where they fit, a dict of rows otherwise.
+
+    Initial values are uniform in [0, init_scale] (optimistic: every return is <= 0, as the
+    paper's Fig. 13). A sparse row is drawn from (seed, state) when first touched, so the
+    table does not depend on the order states were met. The table keeps the greedy action of
+    every row and bumps `version` only when an update changes one.
+    """
+
+    def __init__(self, board: Board, seed: int, init_scale: float, table: str = "auto") -> None:
+        n = board.n_cells
+        if table == "auto":
+            table = "dense" if n <= DENSE_AUTO_CELLS else "sparse"
+        if table == "dense" and board.n_states * n > DENSE_MAX_ENTRIES:
+            raise BoardSpecError(
+                f"a dense Q table for a {board.rows}x{board.cols} board needs "
+                f"{board.n_states * n:.3g} entries (limit {DENSE_MAX_ENTRIES}); use a sparse table"
+            )
+        if table not in ("dense", "sparse"):
+            raise ValueError(f"table must be auto, dense or sparse, got {table!r}")
+        self.n_actions = n
+        self.dense = table == "dense"
+        self.seed = seed
+        self.init_scale = float(init_scale)
+        self.version = 0
+        if self.dense:
+            rng = np.random.default_rng(seed)
+            self.q = rng.uniform(0.0, self.init_scale, (board.n_states, n))
+            self.greedy: list[int] | dict[int, int] = self.q.argmax(axis=1).tolist()
+        else:
+            self.rows: dict[int, np.ndarray] = {}
+            self.greedy = {}
+
+    def row(self, s: int) -> np.ndarray:
+        if self.dense:
+            return self.q[s]
+        r = self.rows.get(s)
+        if r is None:
+            r = np.random.default_rng((self.seed, s)).uniform(0.0, self.init_scale, self.n_actions)
+            self.rows[s] = r
+            self.greedy[s] = int(r.argmax())
+        return r
+
+    def best(self, s: int) -> int:
+        if self.dense:
+            return self.greedy[s]
+        if s not in self.rows:
+            self.row(s)
+        return self.greedy[s]
+
+    def value(self, s: int) -> float:
+        return float(self.row(s)[self.best(s)])
+
+    def update(self, s: int, a: int, delta: float) -> None:
+        """Q(s, a) += delta, keeping the greedy action (lowest index among ties)."""
+        row = self.row(s)
+        g = self.greedy[s]
+        row[a] += delta
+        if a == g:
+            if delta < 0:
+                new = int(row.argmax())
+                if new != g:
+                    self.greedy[s] = new
+                    self.version += 1
+        elif row[a] > row[g] or (row[a] == row[g] and a < g):
+            self.greedy[s] = a
+            self.version += 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        if self.dense:
+            return {"q": self.q.copy()}
+        keys = np.array(sorted(self.rows), dtype=np.int64)
+        values = np.array([self.rows[k] for k in keys.tolist()]).reshape(-1, self.n_actions)
+        return {"q_keys": keys, "q_values": values}
+
+    def load(self, arrays: Mapping[str, np.ndarray], n_states: int) -> None:
+        if self.dense:
+            q = require_array(arrays, "q", "f", (n_states, self.n_actions))
+            self.q = q.astype(float).copy()
+            self.greedy = self.q.argmax(axis=1).tolist()
+        else:
+            keys = require_array(arrays, "q_keys", "i", (None,))
+            values = require_array(arrays, "q_values", "f", (len(keys), self.n_actions))
+            if len(keys) and (keys.min() < 0 or keys.max() >= n_states):
+                raise AgentStateError("agent array 'q_keys' holds states outside the board")
+            self.rows = {int(k): v.astype(float).copy() for k, v in zip(keys, values, strict=True)}
+            self.greedy = {k: int(v.argmax()) for k, v in self.rows.items()}
+        self.version += 1
+
+    def matrix(self) -> np.ndarray | None:
+        return self.q.T.copy() if self.dense else None
+
+
+class EpsilonGreedy:
+    """epsilon(t) = max(eps_min, epsilon / (1 + t / eps_decay)), t = real steps so far.
+
+    A constant epsilon keeps on-policy learners paying for exploratory white moves (TASK.md's
+    prototype notes); a harmonic decay keeps early exploration and lets the greedy path settle.
+    eps_decay = 0 means constant epsilon.
+    """
+
+    def __init__(self, epsilon: float, eps_decay: float, eps_min: float) -> None:
+        if not 0.0 <= epsilon <= 1.0 or not 0.0 <= eps_min <= 1.0 or eps_decay < 0:
+            raise ValueError("epsilon and eps_min must lie in [0, 1] and eps_decay >= 0")
+        self.epsilon, self.eps_decay, self.eps_min = epsilon, eps_decay, eps_min
+
+    def __call__(self, t: int) -> float:
+        if self.eps_decay == 0:
+            return self.epsilon
+        return max(self.eps_min, self.epsilon / (1.0 + t / self.eps_decay))
+
+
+def trace_bound(lam: float, eps_trace: float) -> float:
+    """Most entries a pruned trace keeps: log(eps_trace) / log(lambda) (TASK.md)."""
+    return math.log(eps_trace) / math.log(lam) if 0 < lam < 1 else math.inf

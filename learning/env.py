@@ -1,0 +1,133 @@
+"""`BoardEnv`: the checkerboard task with the Gymnasium API, for outside tools.
+
+Registered as "minarm/Checkerboard-v0" (see `learning/__init__.py`). Observation: a Dict
+with the pointer cell (`position`, Discrete(n)) and the black cells (`board`,
+MultiBinary(n)); action: the target cell, Discrete(n). It wraps any `Environment` back end
+(the logic board by default), so a MuJoCo or hardware back end gets the same API for free;
+the training loop drives the back end directly, without dict observations.
+"""
+
+from __future__ import annotations
+
+import random
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from learning.board import Board, BoardSpecError, State, parse_start
+from learning.environment import Environment, LogicBoard
+from learning.metrics import episode_metrics
+from learning.training import random_start
+
+ENV_ID = "minarm/Checkerboard-v0"
+
+
+class BoardEnv(gym.Env[dict[str, Any], np.int64]):
+    """Fixed start (`board` spec + `start` "R,C" or (r, c)) or random valid start states.
+
+    `reset(options={"state": (p, mask)})` or `{"start": (r, c)}` overrides the start for one
+    episode. `info` carries the tabular state index and, at the end, n_s and l_t.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["ansi"], "render_fps": 1}  # noqa: RUF012
+
+    def __init__(
+        self,
+        board: str | Board | None = None,
+        start: str | tuple[int, int] | None = None,
+        *,
+        random_starts: bool = False,
+        rows: int | None = None,
+        cols: int | None = None,
+        v_b: float | None = None,
+        core: Environment | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if core is not None:
+            geometry = core.board
+        elif isinstance(board, Board):
+            geometry = board
+        elif board is not None:
+            geometry = Board.from_spec(board)
+        elif rows is not None and cols is not None:
+            geometry = Board(rows, cols)
+        else:
+            raise BoardSpecError("BoardEnv needs a board spec, a Board, rows and cols, or a core")
+        self.core: Environment = core if core is not None else LogicBoard(geometry, v_b)
+        self.geometry = geometry
+        self.random_starts = random_starts
+        self.fixed_start: State | None = None
+        if not random_starts:
+            if start is None:
+                raise BoardSpecError("BoardEnv needs a start cell unless random_starts=True")
+            cell = (
+                parse_start(start, geometry) if isinstance(start, str) else geometry.index(*start)
+            )
+            self.fixed_start = geometry.reset(cell)
+            if self.fixed_start.black == 0:
+                raise BoardSpecError("the board has no black cell to touch from this start")
+        n = geometry.n_cells
+        self.observation_space = spaces.Dict(
+            {"position": spaces.Discrete(n), "board": spaces.MultiBinary(n)}
+        )
+        self.action_space = spaces.Discrete(n)
+        self.render_mode = render_mode
+        self._bits = 1 << np.arange(n)
+        self._start = self.fixed_start
+        self._state: State | None = None
+        self._cells: list[int] = []
+
+    def _obs(self, state: State) -> dict[str, Any]:
+        return {
+            "position": np.int64(state.position),
+            "board": ((state.black & self._bits) != 0).astype(np.int8),
+        }
+
+    def _info(self, state: State) -> dict[str, Any]:
+        return {"state_index": self.geometry.state_index(state)}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        if "state" in options:
+            p, mask = (int(x) for x in options["state"])
+            start = State(p, mask & ~(1 << p))
+        elif "start" in options:
+            start = self.geometry.reset(self.geometry.index(*options["start"]))
+        elif self.fixed_start is not None:
+            start = self.fixed_start
+        else:
+            seed_int = int(self.np_random.integers(1 << 62))
+            start = random_start(self.geometry, random.Random(seed_int))
+        if start.black == 0:
+            raise BoardSpecError("the start state has no black cell to touch")
+        self._start = start
+        self._state = self.core.reset(start)
+        self._cells = []
+        return self._obs(self._state), self._info(self._state)
+
+    def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        if self._state is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = int(action)
+        if not self.action_space.contains(a):
+            raise ValueError(f"action {action!r} is not a cell of the board")
+        self._state, reward, done = self.core.step(a)
+        self._cells.append(a)
+        info = self._info(self._state)
+        if done:
+            assert self._start is not None
+            info["n_s"], info["l_t"] = episode_metrics(self.geometry, self._start, self._cells)
+        return self._obs(self._state), float(reward), bool(done), False, info
+
+    def render(self) -> str | None:
+        if self.render_mode != "ansi" or self._state is None:
+            return None
+        rows = self.geometry.spec(self._state.black).split("/")
+        r, c = self.geometry.rc(self._state.position)
+        rows[r] = rows[r][:c] + "*" + rows[r][c + 1 :]
+        return "\n".join(rows)

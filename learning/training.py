@@ -1,0 +1,331 @@
+"""The training loop: real actions counted, episodes recorded, greedy paths scored.
+
+One real action is one `env.step`; the agent's model steps never count. The loop stops after
+exactly K real actions: the episode then in progress is reported with `complete=False` and
+stays in the loop state, so a resumed run carries it on. Everything the loop needs to
+resume (counters, the start-drawing rng, the optimality record, the episode in progress)
+is in `LoopState`, which converts to plain arrays for NPZ.
+
+Protocol (a) (TASK.md): with `check_start`, the greedy path from that start is scored after
+every real action; the agent's `version` tells when it can have changed, so a check costs
+nothing while it has not. Protocol (b): `fraction_optimal` over all valid start states.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+
+from learning.agents.base import Agent, require_array, rng_from_array, rng_to_array
+from learning.board import Board, BoardSpecError, State, valid_start_states
+from learning.environment import Environment, LogicBoard
+from learning.exact import optimal_return as exact_optimal_return
+from learning.metrics import episode_metrics
+from learning.value_iteration import value_iteration
+
+RETURN_ATOL = 1e-9
+MAX_FRACTION_STATES = 50_000  # fraction_optimal enumerates every valid start state
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    episode: int
+    real_actions: int  # counted at the episode's end (or where it was cut)
+    steps: int
+    ret: float
+    n_s: float
+    l_t: float
+    start_position: int
+    start_black: int
+    complete: bool
+
+
+EPISODE_FIELDS = tuple(EpisodeRecord.__dataclass_fields__)
+
+
+def random_start(board: Board, rng: random.Random) -> State:
+    """A valid start state (non-empty mask, pointer not on it), uniform over all of them."""
+    n = board.n_cells
+    p = rng.randrange(n)
+    m = rng.randrange(1, 1 << (n - 1))  # n - 1 bits, the pointer's bit left out
+    low = m & ((1 << p) - 1)
+    return State(p, low | (m >> p) << (p + 1))
+
+
+# --- optimal returns and greedy paths -----------------------------------------------------
+
+
+def optimal_return(board: Board, state: State, v_b: float) -> float:
+    """The task optimum; Held-Karp over black cells is exact when no white detour can pay."""
+    d2_max = float(board.sq_dist.max())
+    if v_b >= d2_max - 1:  # a white detour costs v_b + (>= 1) > any direct step
+        return exact_optimal_return(board, state)
+    return float(_value_table(board.rows, board.cols, v_b)[board.state_index(state)])
+
+
+@cache
+def _value_table(rows: int, cols: int, v_b: float) -> np.ndarray:
+    return value_iteration(Board(rows, cols), v_b).values
+
+
+@cache
+def _all_optima(rows: int, cols: int, v_b: float) -> tuple[tuple[State, ...], np.ndarray]:
+    board = Board(rows, cols)
+    starts = valid_start_states(board)
+    return tuple(starts), np.array([optimal_return(board, s, v_b) for s in starts])
+
+
+@dataclass(frozen=True)
+class GreedyPath:
+    cells: tuple[int, ...]  # cells sent to, start excluded
+    ret: float
+    done: bool  # False when it looped or hit the cap
+
+
+def greedy_path(
+    agent: Agent, board: Board, start: State, v_b: float, cap: int | None = None
+) -> GreedyPath:
+    """Follow the agent's greedy actions on the logic board from `start`.
+
+    A path longer than `cap` (4 * n_cells) or one that revisits a state (the greedy policy
+    is deterministic, so it would loop for ever) is not done and never optimal.
+    """
+    cap = 4 * board.n_cells if cap is None else cap
+    env = LogicBoard(board, v_b)
+    s = env.reset(start)
+    seen = {s}
+    cells: list[int] = []
+    total = 0.0
+    while len(cells) < cap:
+        a = agent.greedy_action(s)
+        s, r, done = env.step(a)
+        cells.append(a)
+        total += r
+        if done:
+            return GreedyPath(tuple(cells), total, True)
+        if s in seen:
+            break
+        seen.add(s)
+    return GreedyPath(tuple(cells), total, False)
+
+
+def is_optimal(path: GreedyPath, optimum: float) -> bool:
+    return path.done and abs(path.ret - optimum) <= RETURN_ATOL * max(1.0, abs(optimum))
+
+
+def fraction_optimal(agent: Agent, board: Board, v_b: float) -> float:
+    """Protocol (b): the share of all valid start states whose greedy path is optimal."""
+    n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
+    if n_valid > MAX_FRACTION_STATES:
+        raise BoardSpecError(
+            f"a {board.rows}x{board.cols} board has {n_valid} start states; scoring all of "
+            f"them is limited to {MAX_FRACTION_STATES}"
+        )
+    starts, optima = _all_optima(board.rows, board.cols, float(v_b))
+    hits = sum(
+        is_optimal(greedy_path(agent, board, s, v_b), opt)
+        for s, opt in zip(starts, optima, strict=True)
+    )
+    return hits / len(starts)
+
+
+# --- the loop --------------------------------------------------------------------------
+
+
+@dataclass
+class LoopState:
+    """All the loop needs to go on where it stopped."""
+
+    seed: int
+    real_actions: int = 0
+    episodes: int = 0  # episodes completed
+    compute_s: float = 0.0  # agent time: begin_episode, act and observe
+    flips: list[int] = field(default_factory=list)  # real actions where optimality toggled
+    rng: random.Random = field(init=False)
+    # The episode in progress (None between episodes).
+    state: State | None = None
+    ep_start: State | None = None
+    ep_steps: int = 0
+    ep_return: float = 0.0
+    ep_cells: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.rng = random.Random(self.seed)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        active = self.state is not None and self.ep_start is not None
+        return {
+            "seed": np.array(self.seed, dtype=np.int64),
+            "real_actions": np.array(self.real_actions, dtype=np.int64),
+            "episodes": np.array(self.episodes, dtype=np.int64),
+            "compute_s": np.array(self.compute_s),
+            "flips": np.array(self.flips, dtype=np.int64),
+            "rng": rng_to_array(self.rng),
+            "ep_active": np.array(active),
+            "ep_state": np.array(self.state if active else (0, 0), dtype=np.int64),
+            "ep_start": np.array(self.ep_start if active else (0, 0), dtype=np.int64),
+            "ep_steps": np.array(self.ep_steps if active else 0, dtype=np.int64),
+            "ep_return": np.array(self.ep_return if active else 0.0),
+            "ep_cells": np.array(self.ep_cells if active else [], dtype=np.int64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> LoopState:
+        def scalar(key: str, kind: str) -> np.ndarray:
+            return require_array(arrays, key, kind, ())
+
+        loop = cls(int(scalar("seed", "i")))
+        loop.real_actions = int(scalar("real_actions", "i"))
+        loop.episodes = int(scalar("episodes", "i"))
+        loop.compute_s = float(scalar("compute_s", "f"))
+        loop.flips = [int(x) for x in require_array(arrays, "flips", "i", (None,))]
+        loop.rng = rng_from_array(require_array(arrays, "rng", "u", (626,)))
+        if bool(scalar("ep_active", "b")):
+            loop.state = State(*(int(x) for x in require_array(arrays, "ep_state", "i", (2,))))
+            loop.ep_start = State(*(int(x) for x in require_array(arrays, "ep_start", "i", (2,))))
+            loop.ep_steps = int(scalar("ep_steps", "i"))
+            loop.ep_return = float(scalar("ep_return", "f"))
+            loop.ep_cells = [int(x) for x in require_array(arrays, "ep_cells", "i", (None,))]
+        return loop
+
+
+EpisodeCallback = Callable[[EpisodeRecord], None]
+ActionCallback = Callable[["Trainer"], None]
+
+
+class Trainer:
+    """Drives an agent on an environment for a number of real actions.
+
+    `start`: a fixed start state, or None for uniformly drawn valid start states.
+    `check_start`: score the greedy path from this state after every real action (protocol
+    a); the record is `loop.flips` and `first_optimal`.
+    """
+
+    def __init__(
+        self,
+        env: Environment,
+        agent: Agent,
+        *,
+        start: State | None,
+        seed: int = 0,
+        check_start: State | None = None,
+        on_episode: Sequence[EpisodeCallback] = (),
+        on_action: Sequence[ActionCallback] = (),
+        max_episode_steps: int | None = None,
+        loop: LoopState | None = None,
+    ) -> None:
+        if start is not None and start.black == 0:
+            raise BoardSpecError("the start state has no black cell to touch")
+        self.env, self.agent, self.start = env, agent, start
+        self.board = env.board
+        self.v_b = float(env.v_b)
+        self.loop = loop if loop is not None else LoopState(seed)
+        self.on_episode, self.on_action = list(on_episode), list(on_action)
+        self.max_episode_steps = max_episode_steps
+        self.check_start = check_start
+        self._checked_version: int | None = None
+        self.optimal_now = False
+        if check_start is not None:
+            self.optimum = optimal_return(self.board, check_start, self.v_b)
+            self.optimal_now = len(self.loop.flips) % 2 == 1
+            if self.loop.real_actions == 0 and not self.loop.flips:
+                self._check()
+
+    @property
+    def first_optimal(self) -> int | None:
+        return self.loop.flips[0] if self.loop.flips else None
+
+    def _check(self) -> None:
+        """Re-score the greedy path if the agent's greedy policy may have changed."""
+        version = self.agent.version
+        if version == self._checked_version or self.check_start is None:
+            return
+        self._checked_version = version
+        path = greedy_path(self.agent, self.board, self.check_start, self.v_b)
+        now = is_optimal(path, self.optimum)
+        if now != self.optimal_now:
+            self.loop.flips.append(self.loop.real_actions)
+            self.optimal_now = now
+
+    def _record(self, complete: bool) -> EpisodeRecord:
+        loop = self.loop
+        assert loop.ep_start is not None
+        n_s, l_t = episode_metrics(self.board, loop.ep_start, loop.ep_cells)
+        return EpisodeRecord(
+            episode=loop.episodes,
+            real_actions=loop.real_actions,
+            steps=loop.ep_steps,
+            ret=loop.ep_return,
+            n_s=n_s,
+            l_t=l_t,
+            start_position=loop.ep_start.position,
+            start_black=loop.ep_start.black,
+            complete=complete,
+        )
+
+    def run(self, until: int) -> LoopState:
+        """Train until `loop.real_actions == until`."""
+        loop, env, agent = self.loop, self.env, self.agent
+        clock = time.perf_counter
+        tracking = self.check_start is not None
+        max_steps = self.max_episode_steps
+        if loop.state is not None:
+            env.reset(loop.state)  # a resumed episode: putting the pointer back is free
+        while loop.real_actions < until:
+            if loop.state is None:
+                s = self.start if self.start is not None else random_start(self.board, loop.rng)
+                env.reset(s)
+                t0 = clock()
+                agent.begin_episode(s)
+                loop.compute_s += clock() - t0
+                loop.state, loop.ep_start = s, s
+                loop.ep_steps, loop.ep_return, loop.ep_cells = 0, 0.0, []
+            s = loop.state
+            t0 = clock()
+            a = agent.act(s)
+            t1 = clock()
+            s_next, r, done = env.step(a)
+            t2 = clock()
+            agent.observe(s, a, r, s_next, done)
+            loop.compute_s += (t1 - t0) + (clock() - t2)
+            loop.real_actions += 1
+            loop.ep_steps += 1
+            loop.ep_return += r
+            loop.ep_cells.append(a)
+            loop.state = s_next
+            if tracking:
+                self._check()
+            for callback in self.on_action:
+                callback(self)
+            truncated = max_steps is not None and loop.ep_steps >= max_steps
+            if done or truncated:
+                record = self._record(complete=done)
+                loop.episodes += 1
+                loop.state = None
+                for callback in self.on_episode:
+                    callback(record)
+        if loop.state is not None:
+            record = self._record(complete=False)
+            for callback in self.on_episode:
+                callback(record)
+        return loop
+
+
+def optimal_at(flips: Sequence[int], k: int) -> bool:
+    """Whether the greedy path was optimal after k real actions, from the flip record."""
+    return sum(1 for f in flips if f <= k) % 2 == 1
+
+
+def first_stable(flips: Sequence[int], hold: int, total: int) -> int | None:
+    """First real action from which the greedy path stayed optimal for `hold` more."""
+    for i in range(0, len(flips), 2):
+        on = flips[i]
+        off = flips[i + 1] if i + 1 < len(flips) else None
+        if (off is None and total >= on + hold) or (off is not None and off > on + hold):
+            return on
+    return None

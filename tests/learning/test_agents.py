@@ -1,0 +1,158 @@
+"""Every learner on config A, the factored model, agent storage and the Q table."""
+
+import random
+
+import numpy as np
+import pytest
+
+from learning.agents import AGENTS, make_agent
+from learning.agents.base import QTable, trace_bound
+from learning.agents.factored import FactoredAgent
+from learning.agents.sarsa_lambda import SarsaLambdaAgent
+from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State
+from learning.environment import LogicBoard
+from learning.training import Trainer, optimal_at
+
+BOARD = Board.from_spec(CONFIG_A_SPEC)
+START = BOARD.reset(BOARD.index(*CONFIG_A_START))
+# Real actions each learner gets on config A (seed 0); tabular ones need ~400 pairs tried.
+BUDGET = {
+    "sarsa": 2000,
+    "sarsa_lambda": 2000,
+    "q_learning": 2000,
+    "dyna_q": 1500,
+    "predictive": 1000,
+    "factored": 20,
+}
+
+
+def train(name: str, actions: int, seed: int = 0, **params: object) -> Trainer:
+    agent = make_agent(name, BOARD, seed, **params)
+    trainer = Trainer(LogicBoard(BOARD), agent, start=START, seed=seed, check_start=START)
+    trainer.run(actions)
+    return trainer
+
+
+def test_budget_lists_every_agent() -> None:
+    assert set(BUDGET) == set(AGENTS)
+
+
+@pytest.mark.parametrize("name", sorted(BUDGET))
+def test_learner_finds_config_a_optimum(name: str) -> None:
+    trainer = train(name, BUDGET[name])
+    assert trainer.first_optimal is not None and trainer.first_optimal <= BUDGET[name]
+    if name in ("predictive", "factored"):  # these hold it; on-policy SARSA keeps wavering
+        assert optimal_at(trainer.loop.flips, BUDGET[name]), trainer.loop.flips
+
+
+def test_factored_model_matches_observed_transitions() -> None:
+    agent = make_agent("factored", BOARD, 0)
+    assert isinstance(agent, FactoredAgent)
+    env = LogicBoard(BOARD)
+    seen: list[tuple[State, int, float, State]] = []
+    rng = random.Random(1)
+    for _ in range(30):  # random actions: the model must learn from any transitions
+        s = env.reset(START)
+        done = False
+        while not done:
+            a = rng.randrange(BOARD.n_cells)
+            s_next, r, done = env.step(a)
+            agent.observe(s, a, r, s_next, done)
+            seen.append((s, a, r, s_next))
+            s = s_next
+    for s, a, r, s_next in seen:
+        assert agent.predict(s, a) == (s_next, r)
+    # One step of a kind teaches that kind everywhere: a black (|dx|, |dy|) = (1, 0) step
+    # seen once predicts all the others, before any of them is tried.
+    fresh = make_agent("factored", BOARD, 0)
+    assert isinstance(fresh, FactoredAgent)
+    fresh.observe(START, 7, -1.0, State(7, START.black & ~(1 << 7)), False)
+    other = State(0, 0b10)
+    assert fresh.predict(other, 1) == (State(1, 0), -1.0)
+
+
+def test_factored_learns_costs_rather_than_assuming_them() -> None:
+    """A back end that charges differently is learned as it is (no formula inside)."""
+
+    class Doubled(LogicBoard):
+        def step(self, action: int) -> tuple[State, float, bool]:
+            s, r, done = super().step(action)
+            return s, 2 * r, done
+
+    agent = make_agent("factored", BOARD, 0)
+    env = Doubled(BOARD)
+    trainer = Trainer(env, agent, start=START, seed=0)
+    trainer.run(40)
+    s = env.reset(START)
+    _, r = agent.predict(s, 7)  # type: ignore[attr-defined]
+    assert r == -2.0
+
+
+@pytest.mark.parametrize("name", sorted(AGENTS))
+def test_state_arrays_round_trip_continues_identically(name: str) -> None:
+    a = make_agent(name, BOARD, 3)
+    trainer = Trainer(LogicBoard(BOARD), a, start=START, seed=3)
+    trainer.run(150)
+    b = make_agent(name, BOARD, 3)
+    b.load_arrays({k: v.copy() for k, v in a.state_arrays().items()})
+    for s in [START, State(0, 0b10011000), State(3, 0b10010001)]:
+        assert a.greedy_action(s) == b.greedy_action(s)
+    loop_b = type(trainer.loop).from_arrays(trainer.loop.to_arrays())
+    Trainer(LogicBoard(BOARD), b, start=START, loop=loop_b).run(300)
+    trainer.run(300)
+    assert a.greedy_action(START) == b.greedy_action(START)
+    for key, value in a.state_arrays().items():
+        np.testing.assert_array_equal(value, b.state_arrays()[key], err_msg=key)
+
+
+def test_sparse_tables_on_large_boards() -> None:
+    board = Board(5, 5)
+    rng = random.Random(0)
+    mask = sum(1 << c for c in rng.sample(range(1, 25), 10))
+    start = State(0, mask)
+    for name in ("sarsa", "predictive"):
+        agent = make_agent(name, board, 0)
+        Trainer(LogicBoard(board), agent, start=start).run(300)
+        assert not agent.q.dense and 0 < len(agent.q.rows) <= 301  # type: ignore[attr-defined]
+    with pytest.raises(BoardSpecError, match="dense Q table"):
+        make_agent("sarsa", board, 0, table="dense")
+
+
+def test_sarsa_lambda_trace_stays_pruned() -> None:
+    agent = make_agent("sarsa_lambda", BOARD, 0, lam=0.5, eps_trace=0.01)
+    assert isinstance(agent, SarsaLambdaAgent)
+    env = LogicBoard(BOARD)
+    longest = 0
+    for _ in range(200):
+        s = env.reset(START)
+        agent.begin_episode(s)
+        done = False
+        while not done:
+            a = agent.act(s)
+            s_next, r, done = env.step(a)
+            agent.observe(s, a, r, s_next, done)
+            longest = max(longest, len(agent.trace))
+            assert all(e >= 0.01 for e in agent.trace.values())
+            s = s_next
+    assert 1 < longest <= int(trace_bound(0.5, 0.01)) + 1
+
+
+@pytest.mark.parametrize("kind", ["dense", "sparse"])
+def test_q_table_greedy_cache_matches_argmax(kind: str) -> None:
+    board = Board(2, 2)
+    table = QTable(board, 0, 0.01, kind)
+    rng = random.Random(0)
+    version = table.version
+    for _ in range(3000):
+        s, a = rng.randrange(board.n_states), rng.randrange(4)
+        before = table.best(s)
+        table.update(s, a, rng.uniform(-1, 1))
+        assert table.best(s) == int(table.row(s).argmax())
+        if table.best(s) != before:
+            assert table.version > version
+        version = table.version
+
+
+def test_unknown_parameter_is_refused() -> None:
+    with pytest.raises(ValueError, match="unknown parameter"):
+        make_agent("sarsa", BOARD, 0, lamda=0.3)

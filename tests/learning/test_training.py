@@ -1,0 +1,90 @@
+"""The training loop: counting, cut episodes, optimality record, protocol (b)."""
+
+from learning.agents import make_agent
+from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, valid_start_states
+from learning.environment import LogicBoard
+from learning.training import (
+    EpisodeRecord,
+    LoopState,
+    Trainer,
+    first_stable,
+    fraction_optimal,
+    greedy_path,
+    optimal_at,
+)
+
+BOARD = Board.from_spec(CONFIG_A_SPEC)
+START = BOARD.reset(BOARD.index(*CONFIG_A_START))
+
+
+class CountingBoard(LogicBoard):
+    calls = 0
+
+    def step(self, action: int):  # type: ignore[no-untyped-def]
+        self.calls += 1
+        return super().step(action)
+
+
+def test_real_actions_are_env_steps_and_the_last_episode_is_cut() -> None:
+    env = CountingBoard(BOARD)
+    records: list[EpisodeRecord] = []
+    agent = make_agent("predictive", BOARD, 0)  # thousands of virtual steps, none counted
+    trainer = Trainer(env, agent, start=START, on_episode=[records.append])
+    loop = trainer.run(137)
+    assert env.calls == loop.real_actions == 137
+    assert agent.virtual_steps > 137  # type: ignore[attr-defined]
+    assert sum(r.steps for r in records) == 137
+    assert [r.complete for r in records].count(False) <= 1
+    complete = [r for r in records if r.complete]
+    assert len(complete) == loop.episodes
+    assert all(r.n_s >= 1 for r in complete)
+    if not records[-1].complete:
+        assert records[-1].real_actions == 137 and loop.state is not None
+
+
+def test_flip_record_and_first_optimal() -> None:
+    trainer = Trainer(
+        LogicBoard(BOARD), make_agent("factored", BOARD, 0), start=START, check_start=START
+    )
+    trainer.run(60)
+    first = trainer.first_optimal
+    assert first is not None and first <= 20
+    assert optimal_at(trainer.loop.flips, 60) and not optimal_at(trainer.loop.flips, first - 1)
+    path = greedy_path(trainer.agent, BOARD, START, 10.0)
+    assert path.done and path.ret == -7.0 and path.cells == (7, 4, 3, 0)
+
+
+def test_first_stable() -> None:
+    assert first_stable([10, 20, 100], 50, 1000) == 100
+    assert first_stable([10, 200], 50, 1000) == 10
+    assert first_stable([900], 500, 1000) is None
+    assert first_stable([], 5, 10) is None
+
+
+def test_greedy_path_of_a_looping_policy_is_not_done() -> None:
+    agent = make_agent("sarsa", BOARD, 0)
+    agent.q.q[:] = 0.0  # type: ignore[attr-defined]
+    agent.q.q[:, 1] = 1.0  # type: ignore[attr-defined]  # always go to white (0, 1)
+    agent.q.greedy = agent.q.q.argmax(axis=1).tolist()  # type: ignore[attr-defined]
+    path = greedy_path(agent, BOARD, START, 10.0)
+    assert not path.done and len(path.cells) <= 4 * BOARD.n_cells
+
+
+def test_random_starts_fraction_optimal() -> None:
+    board = Board(4, 2)
+    agent = make_agent("factored", board, 0)
+    trainer = Trainer(LogicBoard(board), agent, start=None, seed=0)
+    untrained = fraction_optimal(agent, board, 10.0)
+    trainer.run(60)
+    assert len(valid_start_states(board)) == 1016
+    assert untrained < 0.5 and fraction_optimal(agent, board, 10.0) == 1.0
+
+
+def test_loop_state_round_trip() -> None:
+    trainer = Trainer(LogicBoard(BOARD), make_agent("sarsa", BOARD, 0), start=None, seed=5)
+    loop = trainer.run(33)
+    again = LoopState.from_arrays(loop.to_arrays())
+    assert again.to_arrays().keys() == loop.to_arrays().keys()
+    for key, value in loop.to_arrays().items():
+        assert (value == again.to_arrays()[key]).all(), key
+    assert again.rng.random() == loop.rng.random()
