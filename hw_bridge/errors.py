@@ -1,0 +1,55 @@
+"""Exceptions of the hardware bridge: each names its cause and, where one exists, the fix."""
+
+from __future__ import annotations
+
+
+class BridgeError(Exception):
+    """Base of every bridge failure."""
+
+
+class LinkError(BridgeError):
+    """The serial link failed."""
+
+
+class LinkTimeout(LinkError):
+    """No valid reply after every retransmission (or a write that could not complete)."""
+
+
+class WrongBaud(LinkTimeout):
+    """Bytes arrive but never form a frame: the two ends almost surely disagree on the baud."""
+
+
+class LinkLost(LinkError):
+    """The port went away (unplugged, device closed) and did not come back in time."""
+
+
+class PortMissing(LinkLost):
+    """The port path does not exist (ENOENT)."""
+
+
+class PortBusy(LinkError):
+    """Another process holds the port (exclusive lock, errno 11)."""
+
+
+class PermissionDenied(LinkError):
+    """The port exists but this user may not open it (errno 13)."""
+
+
+class DeviceReset(LinkError):
+    """The device answered NOT_READY: it rebooted and wants a new HELLO."""
+
+    def __init__(self, message: str, boot_id: int | None = None) -> None:
+        super().__init__(message)
+        self.boot_id = boot_id
+
+
+class IncompatibleFirmware(BridgeError):
+    """Protocol version, message schema or joint layout differ from this host's."""
+
+
+class LimitsMismatch(IncompatibleFirmware):
+    """The device's joint limits hash differs from the model's: refuse to move."""
+
+
+class MoveTimeout(BridgeError):
+    """A move did not report completion within the caller's timeout."""
