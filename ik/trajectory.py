@@ -85,3 +85,14 @@ class Trajectory:
     def velocity(self, t: float) -> np.ndarray:
         seg, local = self._locate(t)
         return seg.velocity(local)
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        """Positions at many times at once, (len(times), n_joints): a controller's whole
+        setpoint stream in one vectorised call instead of a Python call per tick."""
+        t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
+        i = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.segments) - 1)
+        q0 = np.stack([s.q0 for s in self.segments])[i]
+        q1 = np.stack([s.q1 for s in self.segments])[i]
+        lengths = np.array([s.duration for s in self.segments])[i]
+        s = min_jerk((t - self.starts[i]) / lengths)
+        return q0 + (q1 - q0) * s[:, None]

@@ -3,38 +3,46 @@
     RUN_DIR/config.json    what was trained: board, start rule, agent name and parameters
     RUN_DIR/episodes.csv   one row per episode (EpisodeRecord fields)
     RUN_DIR/agent.npz      the agent's arrays (no pickle), plus `agent_name`
-    RUN_DIR/loop.npz       the training loop's state (resume)
+    RUN_DIR/checkpoint.npz agent arrays + loop state + record counts, in one file (resume)
     RUN_DIR/summary.json   the summary `minarm train --json` prints
 
 Every file is written to a temporary file in the same folder and moved into place, so a
-reader never sees half a file.
+reader never sees half a file. The checkpoint is one file so that agent and loop can never
+come from different moments; records written after it (episodes.csv and any append-only
+log) are cut back to the row counts it stores when a run resumes.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
 import tempfile
 import zipfile
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from learning.agents import Agent, make_agent
+from learning.agents.base import require_array
 from learning.board import Board
 from learning.training import EPISODE_FIELDS, EpisodeRecord, LoopState
 
-CONFIG, EPISODES, AGENT, LOOP, SUMMARY = (
+CONFIG, EPISODES, AGENT, CHECKPOINT, SUMMARY = (
     "config.json",
     "episodes.csv",
     "agent.npz",
-    "loop.npz",
+    "checkpoint.npz",
     "summary.json",
 )
+CHECKPOINT_FORMAT = "minarm-checkpoint-1"
+# Config fields a resumed run may change; the rest identify the run a checkpoint belongs to.
+RESUMABLE_FIELDS = ("actions", "checkpoint_every")
 
 
 class RunFolderError(ValueError):
@@ -46,6 +54,7 @@ def write_atomic(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o644)  # mkstemp's 0600 would hide results from others
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -137,12 +146,8 @@ def save_agent(path: Path, agent: Agent) -> None:
     write_npz(path, {**agent.state_arrays(), "agent_name": np.array(agent.name)})
 
 
-def load_agent(run_dir: Path) -> tuple[Agent, dict[str, Any]]:
-    """Rebuild the trained agent of a run folder from its config and arrays."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise RunFolderError(f"{run_dir}: not a run folder")
-    config = read_json(run_dir / CONFIG)
+def _config_agent(run_dir: Path, config: Mapping[str, Any]) -> Agent:
+    """A fresh agent as the run folder's config describes it."""
     try:
         name = str(config["agent"])
         params = dict(config["agent_params"])
@@ -150,26 +155,93 @@ def load_agent(run_dir: Path) -> tuple[Agent, dict[str, Any]]:
         seed = int(config["seed"])
     except (KeyError, TypeError, ValueError) as exc:
         raise RunFolderError(f"{run_dir / CONFIG}: missing or bad field ({exc})") from None
-    arrays = read_npz(run_dir / AGENT)
+    try:
+        return make_agent(name, board, seed, **params)
+    except ValueError as exc:
+        raise RunFolderError(f"{run_dir / CONFIG}: {exc}") from None
+
+
+def _load_into(agent: Agent, arrays: dict[str, np.ndarray], path: Path) -> None:
     stored = arrays.pop("agent_name", None)
-    if stored is None or stored.dtype.kind != "U" or str(stored) != name:
-        raise RunFolderError(f"{run_dir / AGENT}: not the state of a {name!r} agent")
-    agent = make_agent(name, board, seed, **params)
+    if stored is None or stored.dtype.kind != "U" or str(stored) != agent.name:
+        raise RunFolderError(f"{path}: not the state of a {agent.name!r} agent")
     try:
         agent.load_arrays(arrays)
     except ValueError as exc:
-        raise RunFolderError(f"{run_dir / AGENT}: {exc}") from None
+        raise RunFolderError(f"{path}: {exc}") from None
+
+
+def load_agent(run_dir: Path) -> tuple[Agent, dict[str, Any]]:
+    """Rebuild the trained agent of a run folder from its config and arrays."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir}: not a run folder")
+    config = read_json(run_dir / CONFIG)
+    agent = _config_agent(run_dir, config)
+    _load_into(agent, read_npz(run_dir / AGENT), run_dir / AGENT)
     return agent, config
 
 
-def save_loop(path: Path, loop: LoopState) -> None:
-    write_npz(path, loop.to_arrays())
+def config_digest(config: Mapping[str, Any]) -> str:
+    """What makes a checkpoint belong to a run: its config without the resumable fields."""
+    fixed = {k: v for k, v in config.items() if k not in RESUMABLE_FIELDS}
+    return hashlib.sha256(json.dumps(fixed, sort_keys=True).encode()).hexdigest()
 
 
-def load_loop(path: Path) -> LoopState:
+@dataclass
+class Checkpoint:
+    agent: Agent
+    loop: LoopState
+    rows: dict[str, int]  # data rows of each record file at the time of the checkpoint
+
+
+def save_checkpoint(
+    path: Path,
+    agent: Agent,
+    loop: LoopState,
+    config: Mapping[str, Any],
+    rows: Mapping[str, int],
+) -> None:
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(CHECKPOINT_FORMAT),
+        "config_digest": np.array(config_digest(config)),
+        "agent_name": np.array(agent.name),
+    }
+    arrays.update({f"agent/{k}": v for k, v in agent.state_arrays().items()})
+    arrays.update({f"loop/{k}": v for k, v in loop.to_arrays().items()})
+    arrays.update({f"rows/{k}": np.array(n, dtype=np.int64) for k, n in rows.items()})
+    write_npz(path, arrays)
+
+
+def load_checkpoint(run_dir: Path) -> tuple[Checkpoint, dict[str, Any]]:
+    """The run folder's last checkpoint, checked to belong to its config."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir}: not a run folder")
+    config = read_json(run_dir / CONFIG)
+    path = run_dir / CHECKPOINT
+    arrays = read_npz(path)
+
+    def text(key: str) -> str:
+        a = arrays.get(key)
+        if a is None or a.dtype.kind != "U" or a.ndim != 0:
+            raise RunFolderError(f"{path}: not a minarm checkpoint (no {key!r})")
+        return str(a)
+
+    if text("format") != CHECKPOINT_FORMAT:
+        raise RunFolderError(f"{path}: unknown checkpoint format {text('format')!r}")
+    if text("config_digest") != config_digest(config):
+        raise RunFolderError(f"{path}: belongs to another run (its config differs)")
+    agent = _config_agent(run_dir, config)
+    part = {k[6:]: v for k, v in arrays.items() if k.startswith("agent/")}
+    _load_into(agent, {**part, "agent_name": arrays["agent_name"]}, path)
     try:
-        return LoopState.from_arrays(read_npz(path))
-    except RunFolderError:
-        raise
+        loop = LoopState.from_arrays({k[5:]: v for k, v in arrays.items() if k.startswith("loop/")})
+        rows = {
+            k[5:]: int(require_array(arrays, k, "i", ())) for k in arrays if k.startswith("rows/")
+        }
     except ValueError as exc:
         raise RunFolderError(f"{path}: {exc}") from None
+    if loop.real_actions < 0 or any(n < 0 for n in rows.values()):
+        raise RunFolderError(f"{path}: negative counters")
+    return Checkpoint(agent, loop, rows), config

@@ -230,6 +230,8 @@ class Trainer:
         self.check_start = check_start
         self._checked_version: int | None = None
         self.optimal_now = False
+        # Set from outside (a signal handler): the loop ends after the real action in hand.
+        self.stop_requested = False
         if check_start is not None:
             self.optimum = optimal_return(self.board, check_start, self.v_b)
             self.optimal_now = len(self.loop.flips) % 2 == 1
@@ -269,14 +271,14 @@ class Trainer:
         )
 
     def run(self, until: int) -> LoopState:
-        """Train until `loop.real_actions == until`."""
+        """Train until `loop.real_actions == until` (or `stop_requested`, between actions)."""
         loop, env, agent = self.loop, self.env, self.agent
         clock = time.perf_counter
         tracking = self.check_start is not None
         max_steps = self.max_episode_steps
         if loop.state is not None:
             env.reset(loop.state)  # a resumed episode: putting the pointer back is free
-        while loop.real_actions < until:
+        while loop.real_actions < until and not self.stop_requested:
             if loop.state is None:
                 s = self.start if self.start is not None else random_start(self.board, loop.rng)
                 env.reset(s)

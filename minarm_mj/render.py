@@ -12,7 +12,8 @@ import imageio.v3 as iio
 import mujoco
 import numpy as np
 
-from minarm_mj.scene import CAMERA, Scene, write_atomic
+from learning.runs import write_atomic
+from minarm_mj.scene import CAMERA, Scene
 
 
 def make_renderer(scene: Scene, width: int = 1280, height: int = 720) -> mujoco.Renderer:

@@ -9,8 +9,6 @@ the cell table (hover and touch angles) is solved here and a miss names the cell
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from dm_control import mjcf
 from ik.cell_table import CellTable, build_cell_table
 from ik.kinematics import Kinematics
 from ik.mmc import MMCSolver
+from learning.runs import write_atomic
 from minarm_mj.assets import ARM_XML
 
 CELL_THICKNESS = 0.002  # m; cell tops lie this far above the table
@@ -124,20 +123,6 @@ class Scene:
         mujoco.MjModel.from_xml_string(xml)  # refuse to write what MuJoCo cannot read
         write_atomic(path, xml.encode())
         return path
-
-
-def write_atomic(path: Path, payload: bytes) -> None:
-    """Temp file in the same folder, then os.replace: readers never see half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> list[float]:

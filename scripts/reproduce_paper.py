@@ -209,31 +209,20 @@ def summarise_a(results: list[dict[str, Any]], actions: int) -> dict[str, Any]:
 
 
 def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict | None) -> list[str]:
-    import matplotlib
+    from learning.plots import indexes_figure, pyplot, q_figure, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     grid = np.arange(0, actions + 1, GRID_STEP)
     by = {(r["agent"], r["seed"]): r for r in results}
     written = []
 
     def save(fig: Any, name: str) -> None:
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
+        save_figure(fig, out / name)
         written.append(name)
 
     ep = np.array(by[("predictive", 0)]["episodes"])
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for ax, col, label in ((axes[0], 1, "n_s"), (axes[1], 2, "l_t")):
-        ax.plot(ep[:, 0], ep[:, col], "--", lw=0.8, label="per episode")
-        ax.plot(ep[:, 0], moving_average(ep[:, col], 20), "-", lw=1.8, label="mu_20")
-        ax.set_ylabel(label)
-        ax.legend()
-    axes[1].set_xlabel("real actions")
-    fig.suptitle("Fig. 10: indexes of one predictive run (config A, seed 0)")
-    save(fig, "fig10_indexes.png")
+    title = "Fig. 10: indexes of one predictive run (config A, seed 0)"
+    save(indexes_figure(ep[:, 0], ep[:, 1], ep[:, 2], title), "fig10_indexes.png")
 
     for fig_name, key, label in (
         ("fig11_n_s.png", "mu20_n_s", "n_s"),
@@ -258,12 +247,7 @@ def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict | 
         ("fig13_q_before.png", "q_before", "before"),
         ("fig14_q_after.png", "q_after", "after"),
     ):
-        fig, ax = plt.subplots(figsize=(9, 3))
-        image = ax.imshow(np.array(q[key]), aspect="auto", cmap="gray", interpolation="nearest")
-        ax.set_xlabel("state index (p * 256 + mask)")
-        ax.set_ylabel("action (cell)")
-        ax.set_title(f"Q function {title} learning (predictive, seed 0)")
-        fig.colorbar(image, ax=ax)
+        fig = q_figure(np.array(q[key]), f"Q function {title} learning (predictive, seed 0)", 8)
         save(fig, fig_name)
     return written
 

@@ -1,58 +1,74 @@
-"""`minarm run`: the main job. Until training exists: build the default scene, solve IK for
-every cell, move the simulated arm through all cells and write a PNG of the scene."""
+"""`minarm run`: the main job. Train the paper's learner with the simulated arm executing
+every real action (`minarm train` with its defaults), then render the learned greedy
+sequence to MP4 + PNG (`minarm render`), and print the summary and the paths."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
-
-from minarm_mj.board_options import add_board_arguments, layout_from_args
-from minarm_mj.render import render_png
-from minarm_mj.scene import build_scene
-from minarm_mj.simulator import Simulator
+from minarm_mj.cli import build_parser
 
 NAME = "run"
-HELP = "Build the scene, move the simulated arm through every cell and save a PNG of it."
+HELP = "The main job: train on the simulated arm (paper defaults), render the greedy video."
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--out", default="out/scene.png", help="PNG to write (default out/scene.png)"
+        "--out", type=Path, metavar="RUN_DIR", help="run folder (default runs/<date>-<time>)"
     )
-    parser.add_argument("--move-time", type=float, default=1.0, help="seconds per move")
-    parser.add_argument("--json", action="store_true", help="print a JSON summary")
-    add_board_arguments(parser)
+    parser.add_argument("--agent", help="learner (default predictive)")
+    parser.add_argument("--actions", type=int, metavar="K", help="real actions (default 1000)")
+    parser.add_argument("--seed", type=int, help="random seed (default 0)")
+    parser.add_argument("--size", default="1280x720", metavar="WxH", help="video frame size")
+    parser.add_argument("--json", action="store_true", help="print one JSON summary")
+
+
+def _call(argv: list[str]) -> tuple[int, dict]:
+    """Run a sibling command with --json and return its code and document."""
+    args = build_parser().parse_args([*argv, "--json"])
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = int(args._run(args) or 0)
+    return code, json.loads(buf.getvalue())
 
 
 def run(args: argparse.Namespace) -> int:
-    if not args.move_time > 0:
-        raise ValueError(f"--move-time must be positive, got {args.move_time}")
-    started = time.perf_counter()
-    scene = build_scene(layout_from_args(args))
-    table = scene.cell_table
-    assert table is not None
-    sim = Simulator(scene)
-    errors = []
-    for i in range(scene.layout.n_cells):
-        sim.move_to(table.hover[i], args.move_time)
-        pressed = sim.move_to(table.touch[i], args.move_time / 2)
-        errors.append(float(np.linalg.norm((pressed.tip - table.touch_targets[i])[:2]) * 1e3))
-        scene.set_cell_black(i, True)  # mark each visited cell
-        print(f"cell {i}: tip xy error {errors[-1]:.2f} mm", file=sys.stderr)
-        sim.move_to(table.hover[i], args.move_time / 2)
-    path = render_png(scene, Path(args.out))
-    summary = {
-        "cells": scene.layout.n_cells,
-        "ik_error_mm_max": float(table.error_mm.max()),
-        "tip_xy_error_mm_max": max(errors),
-        "sim_time_s": float(scene.data.time),
-        "wall_time_s": time.perf_counter() - started,
-        "png": str(path),
-    }
-    print(json.dumps(summary) if args.json else f"wrote {path}")
+    train = ["train"]
+    for option, value in (
+        ("--out", args.out),
+        ("--agent", args.agent),
+        ("--actions", args.actions),
+        ("--seed", args.seed),
+    ):
+        if value is not None:
+            train += [option, str(value)]
+    code, summary = _call(train)
+    if code != 0:
+        return code
+    code, video = _call(["render", summary["run_dir"], "--size", args.size])
+    if code != 0:
+        return code
+    doc = {"train": summary, "render": video}
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    lines = [
+        f"trained {summary['agent']} for {summary['real_actions']} real actions on the "
+        f"simulated arm in {summary['wall_s']:.1f} s wall ({summary['sim_s']:.0f} s of arm "
+        f"time), {summary['misses']} misses, {summary['wrong_cells']} wrong cells",
+        f"greedy path {summary['greedy_path']} return {summary['greedy_return']} "
+        f"(optimum {summary['optimal_return']}), first optimal after "
+        f"{summary['first_optimal']} real actions",
+        f"run folder  {summary['run_dir']}",
+        f"plots       {', '.join(summary['plots'])}",
+        f"video       {video['video']} ({video['video_s']:.1f} s, "
+        f"{video['kB_per_video_s']:.0f} kB/s)",
+        f"last frame  {video['png']}",
+    ]
+    print("\n".join(lines), file=sys.stderr)
     return 0

@@ -1,30 +1,50 @@
-"""`minarm train`: train a learner for K real actions and write a run folder."""
+"""`minarm train`: train a learner for K real actions and write a run folder.
+
+Defaults are the paper's: the simulated arm executes every real action (`--backend
+mujoco`), board and start are config A, the learner is `predictive`, K = 1000. The run
+folder (`learning.runs`) gets, besides config, episodes, agent and summary: `moves.csv`
+(what the arm did on every real action, MuJoCo back end), `checkpoint.npz` (every
+`--checkpoint-every` episodes and at exit) and the plots (learning curves; Q maps where the
+agent has a Q table). SIGINT (or SIGTERM) ends the run after the real action in hand with a
+final checkpoint (exit 130 / 143); `--resume RUN_DIR` goes on from the last checkpoint,
+cutting the records back to it, so a SIGKILL loses at most the actions since then.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
+import statistics
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from learning.agents import AGENTS, Agent, make_agent
-from learning.board import Board, BoardSpecError, State, parse_start
+from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State, parse_start
 from learning.environment import Environment, LogicBoard
 from learning.runs import (
+    AGENT,
+    CHECKPOINT,
     CONFIG,
     EPISODES,
-    LOOP,
     SUMMARY,
+    RunFolderError,
+    load_checkpoint,
+    read_episodes,
     save_agent,
-    save_loop,
+    save_checkpoint,
     write_episodes,
     write_json,
 )
 from learning.training import (
     MAX_FRACTION_STATES,
     EpisodeRecord,
+    LoopState,
     Trainer,
     fraction_optimal,
     greedy_path,
@@ -33,45 +53,91 @@ from learning.training import (
 from minarm_mj.cli import UsageError
 
 NAME = "train"
-HELP = "Train a learner on the checkerboard task for K real actions; write a run folder."
+HELP = "Train a learner for K real actions (the simulated arm by default); write a run folder."
 
-BACKENDS = ("logic",)
+BACKENDS = ("mujoco", "logic")
+DEFAULT_AGENT = "predictive"
+DEFAULT_ACTIONS = 1000
+DEFAULT_CHECKPOINT_EVERY = 20
+RUNS_DIR = Path("runs")
+CONFIG_A_TEXT = ",".join(map(str, CONFIG_A_START))
+# Options that define a run; with --resume they come from the run folder instead.
+RUN_OPTIONS = (
+    "backend",
+    "board",
+    "start",
+    "random_starts",
+    "rows",
+    "cols",
+    "agent",
+    "param",
+    "seed",
+    "out",
+    "move_time",
+    "control_hz",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--backend", choices=BACKENDS, default="logic", help="environment back end (logic board)"
+        "--backend",
+        choices=BACKENDS,
+        help="environment: mujoco (the simulated arm executes every action, default) or "
+        "logic (the task's rules only)",
     )
-    parser.add_argument("--board", metavar="SPEC", help="board spec, e.g. BW/WB/BW/WB")
-    parser.add_argument("--start", metavar="R,C", help="start cell (row, column)")
+    parser.add_argument(
+        "--board", metavar="SPEC", help=f"board spec (default config A, {CONFIG_A_SPEC})"
+    )
+    parser.add_argument(
+        "--start",
+        metavar="R,C",
+        help=f"start cell (row, column; default {CONFIG_A_TEXT} with config A)",
+    )
     parser.add_argument(
         "--random-starts",
         action="store_true",
+        default=None,
         help="start every episode from a uniformly drawn valid start state",
     )
     parser.add_argument("--rows", type=int, help="board rows (with --random-starts)")
     parser.add_argument("--cols", type=int, help="board columns (with --random-starts)")
-    parser.add_argument(
-        "--agent", default="factored", help=f"learner: {', '.join(AGENTS)} (default factored)"
-    )
+    parser.add_argument("--agent", help=f"learner: {', '.join(AGENTS)} (default {DEFAULT_AGENT})")
     parser.add_argument(
         "--param",
         action="append",
-        default=[],
         metavar="KEY=VALUE",
         help="agent hyper-parameter (VALUE read as JSON, else as text); repeatable",
     )
-    parser.add_argument("--actions", type=int, default=1000, metavar="K", help="real actions")
-    parser.add_argument("--seed", type=int, default=0, help="random seed")
-    parser.add_argument("--out", type=Path, metavar="RUN_DIR", help="run folder to write")
+    parser.add_argument(
+        "--actions",
+        type=int,
+        metavar="K",
+        help=f"real actions in all (default {DEFAULT_ACTIONS}; with --resume: the run's own)",
+    )
+    parser.add_argument("--seed", type=int, help="random seed (default 0)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="RUN_DIR",
+        help="run folder to write (default runs/<date>-<time>); must not hold a run yet",
+    )
+    parser.add_argument(
+        "--resume", type=Path, metavar="RUN_DIR", help="go on with the run in RUN_DIR"
+    )
+    parser.add_argument(
+        "--checkpoint-every",
+        type=int,
+        metavar="N",
+        help=f"checkpoint every N episodes (default {DEFAULT_CHECKPOINT_EVERY}; 0: at exit only)",
+    )
+    parser.add_argument(
+        "--move-time", type=float, help="seconds per arm move (mujoco; default 1.0)"
+    )
+    parser.add_argument(
+        "--control-hz", type=float, help="servo setpoint rate in Hz (mujoco; default 100)"
+    )
+    parser.add_argument("--no-plots", action="store_true", help="do not draw the plots")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-
-def make_env(backend: str, board: Board) -> Environment:
-    """The one place a back end is built: later back ends (MuJoCo, hardware) go here."""
-    if backend == "logic":
-        return LogicBoard(board)
-    raise UsageError(f"unknown backend {backend!r}")
 
 
 def parse_params(items: list[str]) -> dict[str, Any]:
@@ -102,6 +168,8 @@ def _setup(args: argparse.Namespace) -> tuple[Board, State | None]:
         if args.start:
             check = board.reset(parse_start(args.start, board))
         return board, check
+    if args.board is None and args.start is None:
+        args.board, args.start = CONFIG_A_SPEC, CONFIG_A_TEXT
     if not args.board or not args.start:
         raise UsageError("give --board SPEC and --start R,C, or --random-starts --rows R --cols C")
     board = Board.from_spec(args.board)
@@ -111,6 +179,191 @@ def _setup(args: argparse.Namespace) -> tuple[Board, State | None]:
     if not start.black:
         raise BoardSpecError(f"board {args.board!r} has no black cell besides the start cell")
     return board, start
+
+
+def _positive(name: str, value: float) -> float:
+    if not value > 0 or value != value or value == float("inf"):
+        raise UsageError(f"--{name} must be a positive number, got {value}")
+    return float(value)
+
+
+def new_config(args: argparse.Namespace) -> dict[str, Any]:
+    """The run's config.json from the command line (defaults filled in)."""
+    board, start = _setup(args)
+    agent = make_agent(
+        args.agent or DEFAULT_AGENT, board, args.seed or 0, **parse_params(args.param or [])
+    )
+    limit = getattr(agent, "max_black_cells", None)
+    if (
+        limit is not None
+        and (board.n_cells - 1 if args.random_starts else board.black.bit_count()) > limit
+    ):
+        raise BoardSpecError(
+            f"{agent.name} plans over at most {limit} black cells; this board can have more"
+        )
+    backend = args.backend or "mujoco"
+    config: dict[str, Any] = {
+        "backend": backend,
+        "board": board.spec(),
+        "rows": board.rows,
+        "cols": board.cols,
+        "start": None if start is None else list(board.rc(start.position)),
+        "random_starts": bool(args.random_starts),
+        "agent": agent.name,
+        "agent_params": agent.params,
+        "seed": args.seed or 0,
+        "actions": DEFAULT_ACTIONS if args.actions is None else args.actions,
+        "v_b": LogicBoard(board).v_b,
+    }
+    if backend == "mujoco":
+        config["move_time"] = _positive(
+            "move-time", 1.0 if args.move_time is None else args.move_time
+        )
+        config["control_hz"] = _positive(
+            "control-hz", 100.0 if args.control_hz is None else args.control_hz
+        )
+    elif args.move_time is not None or args.control_hz is not None:
+        raise UsageError("--move-time and --control-hz apply to the mujoco back end only")
+    return config
+
+
+def _start_of(config: dict[str, Any], board: Board) -> State | None:
+    start = config.get("start")
+    return None if start is None else board.reset(board.index(*start))
+
+
+@dataclass
+class Run:
+    """A run folder being trained: its config, records and writers."""
+
+    folder: Path
+    config: dict[str, Any]
+    board: Board
+    start: State | None
+    agent: Agent
+    env: Environment
+    records: list[EpisodeRecord] = field(default_factory=list)
+    moves: Any = None  # minarm_mj.moves.MoveLog on the MuJoCo back end
+    q_before: Any = None
+
+    def checkpoint(self, loop: LoopState) -> None:
+        """Records first, then the checkpoint that counts them (atomic, one file)."""
+        if self.moves is not None:
+            self.moves.sync()
+        write_episodes(self.folder / EPISODES, self.records)
+        rows = {"episodes": loop.episodes}
+        if self.moves is not None:
+            rows["moves"] = self.moves.rows
+        save_checkpoint(self.folder / CHECKPOINT, self.agent, loop, self.config, rows)
+        save_agent(self.folder / AGENT, self.agent)
+
+
+def _make_env(config: dict[str, Any], board: Board) -> Environment:
+    """The one place a back end is built."""
+    if config["backend"] == "logic":
+        return LogicBoard(board, config["v_b"])
+    if config["backend"] == "mujoco":
+        from minarm_mj.arm_env import ArmEnv
+
+        return ArmEnv(
+            board,
+            config["v_b"],
+            move_time=float(config["move_time"]),
+            control_hz=float(config["control_hz"]),
+        )
+    raise RunFolderError(f"unknown backend {config['backend']!r}")
+
+
+def _open(args: argparse.Namespace) -> tuple[Run, LoopState | None]:
+    if args.resume is None:
+        config = new_config(args)
+        folder = args.out if args.out is not None else _fresh_folder()
+        if (folder / CONFIG).exists():
+            raise UsageError(f"{folder} already holds a run; resume it or choose another --out")
+        loop = None
+    else:
+        given = [f"--{o.replace('_', '-')}" for o in RUN_OPTIONS if getattr(args, o) is not None]
+        if given:
+            raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
+        folder = args.resume
+        checkpoint, config = load_checkpoint(folder)
+        loop = checkpoint.loop
+        if args.actions is not None:
+            config["actions"] = args.actions
+    if config["actions"] < 0:
+        raise UsageError("--actions must be >= 0")
+    if args.checkpoint_every is not None:
+        if args.checkpoint_every < 0:
+            raise UsageError("--checkpoint-every must be >= 0")
+        config["checkpoint_every"] = args.checkpoint_every
+    config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY)
+    try:
+        board = Board.from_spec(str(config["board"]))
+        start = _start_of(config, board)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunFolderError(f"{folder / CONFIG}: bad board or start ({exc})") from None
+    env = _make_env(config, board)
+    if loop is None:
+        agent = make_agent(config["agent"], board, config["seed"], **config["agent_params"])
+        run = Run(folder, config, board, start, agent, env)
+        run.q_before = agent.q_matrix()
+        write_json(folder / CONFIG, config)
+        if config["backend"] == "mujoco":
+            run.moves = _move_log(run, None)
+        return run, None
+    agent = checkpoint.agent
+    run = Run(folder, config, board, start, agent, env)
+    run.q_before = make_agent(
+        config["agent"], board, config["seed"], **config["agent_params"]
+    ).q_matrix()
+    kept = checkpoint.rows.get("episodes", -1)
+    records = read_episodes(folder / EPISODES)
+    if not 0 <= kept <= len(records) or kept != loop.episodes:
+        raise RunFolderError(
+            f"{folder / EPISODES}: has {len(records)} rows, the checkpoint counted {kept}"
+        )
+    run.records = records[:kept]
+    if config["backend"] == "mujoco":
+        if checkpoint.rows.get("moves") != loop.real_actions:
+            raise RunFolderError(f"{folder / CHECKPOINT}: moves count does not match the loop")
+        run.moves = _move_log(run, loop.real_actions)
+    write_json(folder / CONFIG, config)
+    return run, loop
+
+
+def _move_log(run: Run, keep: int | None) -> Any:
+    from minarm_mj.moves import MOVES, MoveLog
+
+    return MoveLog(run.folder / MOVES, run.env.scene.kin.joint_names, keep)  # type: ignore[attr-defined]
+
+
+def _fresh_folder() -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    folder, n = RUNS_DIR / stamp, 1
+    while folder.exists():
+        n += 1
+        folder = RUNS_DIR / f"{stamp}-{n}"
+    return folder
+
+
+@contextmanager
+def _stop_on_signals(trainer: Trainer) -> Iterator[list[int]]:
+    """SIGINT / SIGTERM end the loop after the real action in hand; a second one aborts."""
+    caught: list[int] = []
+
+    def handler(signum: int, _frame: Any) -> None:
+        caught.append(signum)
+        trainer.stop_requested = True
+        signal.signal(
+            signum, signal.SIG_DFL if signum != signal.SIGINT else signal.default_int_handler
+        )
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield caught
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _cells(board: Board, cells: Any) -> list[list[int]]:
@@ -126,6 +379,7 @@ def summary(trainer: Trainer, agent: Agent, check: State | None, wall_s: float) 
         "greedy_path": None,
         "greedy_return": None,
         "optimal_return": None,
+        "greedy_optimal": None,
         "fraction_optimal": None,
         "compute_ms_per_action": 1e3 * loop.compute_s / max(loop.real_actions, 1),
         "wall_s": wall_s,
@@ -135,6 +389,7 @@ def summary(trainer: Trainer, agent: Agent, check: State | None, wall_s: float) 
         out["greedy_path"] = _cells(board, [check.position, *path.cells])
         out["greedy_return"] = path.ret if path.done else None
         out["optimal_return"] = optimal_return(board, check, trainer.v_b)
+        out["greedy_optimal"] = trainer.optimal_now
     if trainer.start is None:
         n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
         if n_valid <= MAX_FRACTION_STATES:
@@ -142,57 +397,141 @@ def summary(trainer: Trainer, agent: Agent, check: State | None, wall_s: float) 
     return out
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.actions < 0:
-        raise UsageError("--actions must be >= 0")
-    board, start = _setup(args)
-    params = parse_params(args.param)
-    agent = make_agent(args.agent, board, args.seed, **params)
-    limit = getattr(agent, "max_black_cells", None)
-    if (
-        limit is not None
-        and (board.n_cells - 1 if args.random_starts else board.black.bit_count()) > limit
-    ):
-        raise BoardSpecError(
-            f"{agent.name} plans over at most {limit} black cells; this board can have more"
-        )
-    env = make_env(args.backend, board)
-    records: list[EpisodeRecord] = []
-    trainer = Trainer(
-        env,
-        agent,
-        start=None if args.random_starts else start,
-        seed=args.seed,
-        check_start=start,
-        on_episode=[records.append],
+def _arm_summary(run: Run) -> dict[str, Any]:
+    from minarm_mj.moves import MOVES, read_moves
+
+    table = read_moves(run.folder / MOVES)
+    return {
+        "moves": len(table.commanded),
+        "misses": table.misses,
+        "wrong_cells": table.wrong_cells,
+        "unsettled": int((table.settled == 0).sum()),
+        "sim_s": float(table.move_time.sum()),
+        "move_time_median_s": float(statistics.median(table.move_time))
+        if len(table.commanded)
+        else None,
+    }
+
+
+def _progress(run: Run, trainer: Trainer, until: int) -> tuple[Callable[[], None], Any]:
+    """A tqdm bar on a terminal (real actions; episodes and mu_20 of n_s, l_t), else nothing."""
+    if not sys.stderr.isatty():
+        return (lambda: None), None
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=until,
+        initial=trainer.loop.real_actions,
+        unit="action",
+        file=sys.stderr,
+        mininterval=0.25,
+        dynamic_ncols=True,
     )
+
+    def on_episode(_record: EpisodeRecord) -> None:
+        recent = run.records[-20:]
+        if recent:
+            bar.set_postfix_str(
+                f"episodes {trainer.loop.episodes}, mu_20 n_s "
+                f"{statistics.fmean(r.n_s for r in recent):.2f}, l_t "
+                f"{statistics.fmean(r.l_t for r in recent):.2f}",
+                refresh=False,
+            )
+
+    trainer.on_episode.append(on_episode)
+    trainer.on_action.append(lambda _t: bar.update(1))
+    return bar.close, bar
+
+
+def _plots(run: Run) -> list[str]:
+    from learning.plots import indexes_figure, q_figure, save_figure
+
+    written = []
+    done = [r for r in run.records if r.complete]
+    if done:
+        x = [r.real_actions for r in done]
+        title = f"{run.config['agent']} on the {run.config['backend']} back end: n_s and l_t"
+        fig = indexes_figure(x, [r.n_s for r in done], [r.l_t for r in done], title)
+        written.append(save_figure(fig, run.folder / "learning_curves.png").name)
+    after = run.agent.q_matrix()
+    if run.q_before is not None and after is not None:
+        for name, q in (("q_before.png", run.q_before), ("q_after.png", after)):
+            when = name[2:-4]
+            fig = q_figure(q, f"Q function {when} learning ({run.agent.name})", run.board.n_cells)
+            written.append(save_figure(fig, run.folder / name).name)
+    return written
+
+
+def run(args: argparse.Namespace) -> int:
+    started = time.perf_counter()
+    job, loop = _open(args)
+    config, until = job.config, int(job.config["actions"])
+    trainer = Trainer(
+        job.env,
+        job.agent,
+        start=None if config["random_starts"] else job.start,
+        seed=int(config["seed"]),
+        check_start=job.start,
+        on_episode=[job.records.append],
+        loop=loop,
+    )
+    every = int(config["checkpoint_every"])
+    if every:
+
+        def periodic(_record: EpisodeRecord) -> None:
+            if trainer.loop.state is None and trainer.loop.episodes % every == 0:
+                job.checkpoint(trainer.loop)
+
+        trainer.on_episode.append(periodic)
+    if job.moves is not None:
+        arm: Any = job.env
+
+        def log_move(t: Trainer) -> None:
+            job.moves.append(t.loop.real_actions, t.loop.episodes, t.loop.ep_steps, arm.last_move)
+
+        trainer.on_action.append(log_move)
+    close_bar, _ = _progress(job, trainer, until)
     t0 = time.perf_counter()
-    trainer.run(args.actions)
-    result = summary(trainer, agent, start, time.perf_counter() - t0)
-    result.update(agent=agent.name, seed=args.seed, backend=args.backend)
-    if args.out:
-        out: Path = args.out
-        config = {
-            "backend": args.backend,
-            "board": board.spec(),
-            "rows": board.rows,
-            "cols": board.cols,
-            "start": None if start is None else list(board.rc(start.position)),
-            "random_starts": bool(args.random_starts),
-            "agent": agent.name,
-            "agent_params": agent.params,
-            "seed": args.seed,
-            "actions": args.actions,
-            "v_b": trainer.v_b,
-        }
-        write_json(out / CONFIG, config)
-        write_episodes(out / EPISODES, records)
-        save_agent(out / "agent.npz", agent)
-        save_loop(out / LOOP, trainer.loop)
-        write_json(out / SUMMARY, result)
+    with _stop_on_signals(trainer) as caught:
+        try:
+            trainer.run(until)
+        finally:
+            close_bar()
+    train_s = time.perf_counter() - t0
+    # The episode in hand (if any) was recorded as incomplete; the checkpoint counts only
+    # ended episodes, so a resumed run drops that row and carries the episode on.
+    ended = job.records[: trainer.loop.episodes]
+    partial = job.records[trainer.loop.episodes :]
+    job.records = ended
+    if job.moves is not None:
+        job.moves.sync()
+    job.checkpoint(trainer.loop)
+    write_episodes(job.folder / EPISODES, ended + partial)
+    if job.moves is not None:
+        job.moves.close()
+    result = summary(trainer, job.agent, job.start, train_s)
+    result.update(agent=job.agent.name, seed=config["seed"], backend=config["backend"])
+    result["wall_ms_per_action"] = (
+        1e3 * train_s / max(trainer.loop.real_actions - (loop.real_actions if loop else 0), 1)
+    )
+    if job.moves is not None:
+        result.update(_arm_summary(job))
+    job.records = ended + partial
+    result["plots"] = [] if args.no_plots else _plots(job)
+    result["run_dir"] = str(job.folder)
+    result["total_wall_s"] = time.perf_counter() - started
+    result["interrupted"] = bool(caught)
+    write_json(job.folder / SUMMARY, result)
     if args.json:
         print(json.dumps(result))
     else:
         for key, value in result.items():
             print(f"{key:22s} {value}", file=sys.stderr)
+    if caught:
+        print(
+            f"minarm train: stopped after {trainer.loop.real_actions} real actions; "
+            f"go on with: minarm train --resume {job.folder}",
+            file=sys.stderr,
+        )
+        return 128 + caught[0]
     return 0

@@ -17,6 +17,7 @@ def run_cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, s
 def test_train_and_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "run"
     args = ["train", "--board", "BW/WB/BW/WB", "--start", "3,0", "--agent", "factored"]
+    args += ["--backend", "logic", "--no-plots"]
     code, out, _ = run_cli(
         [*args, "--actions", "25", "--seed", "1", "--out", str(run), "--json"], capsys
     )
@@ -29,7 +30,7 @@ def test_train_and_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
         "config.json",
         "episodes.csv",
         "agent.npz",
-        "loop.npz",
+        "checkpoint.npz",
         "summary.json",
     }
     code, out, _ = run_cli(
@@ -38,10 +39,14 @@ def test_train_and_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert code == 0 and json.loads(out)["optimal"] is True
 
 
-def test_train_random_starts(capsys: pytest.CaptureFixture[str]) -> None:
+def test_train_random_starts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run_cli(
         [
             "train",
+            "--backend",
+            "logic",
+            "--out",
+            str(tmp_path / "run"),
             "--random-starts",
             "--rows",
             "4",
@@ -104,6 +109,8 @@ def test_policy_refuses_a_board_it_cannot_represent(
                 "sarsa",
                 "--actions",
                 "10",
+                "--backend",
+                "logic",
                 "--out",
                 str(run),
             ],

@@ -71,9 +71,12 @@ def test_bad_options_exit_2(capsys):
     assert info.value.code == 2
 
 
-def test_run_moves_through_cells_and_writes_png(tmp_path, capsys):
-    png = tmp_path / "scene.png"
-    code = main(["run", "--out", str(png), "--move-time", "0.5", "--json"])
-    summary = json.loads(capsys.readouterr().out)
-    assert code == 0 and png.stat().st_size > 1000
-    assert summary["cells"] == 8 and summary["tip_xy_error_mm_max"] < 1.0
+def test_run_trains_on_the_arm_and_renders_the_greedy_video(tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["run", "--out", str(run), "--agent", "factored", "--actions", "30", "--size", "320x240"]
+    code, doc = run_json(capsys, [*args, "--json"])
+    assert code == 0
+    assert doc["train"]["run_dir"] == str(run) and doc["train"]["greedy_optimal"] is True
+    assert doc["train"]["misses"] == doc["train"]["wrong_cells"] == 0
+    assert doc["render"]["video"] == str(run / "greedy.mp4") and (run / "greedy.png").exists()
+    assert doc["render"]["episodes"][0]["touched"] == [7, 4, 3, 0]

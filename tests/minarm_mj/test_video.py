@@ -1,0 +1,83 @@
+"""`minarm render`: the MP4 decodes, has the expected frames, and touched cells turn white."""
+
+import json
+
+import imageio.v3 as iio
+import mujoco
+import numpy as np
+import pytest
+
+from learning.board import CONFIG_A_SPEC, Board
+from minarm_mj.cli import main
+from minarm_mj.overlay import draw_text_block
+from minarm_mj.scene import CAMERA, build_scene
+from minarm_mj.video import HOLD_END, HOLD_START
+
+W, H, FPS = 320, 240, 10
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("video") / "run"
+    args = ["train", "--agent", "factored", "--actions", "30", "--out", str(folder), "--no-plots"]
+    assert main(args) == 0
+    return folder
+
+
+def render(capsys, run, *args):
+    code = main(["render", str(run), "--size", f"{W}x{H}", "--fps", str(FPS), *args, "--json"])
+    assert code == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def cell_pixels(width, height):
+    """Pixel (column, row) of every cell centre as the overview camera sees it."""
+    scene = build_scene()
+    m, d = scene.model, scene.data
+    cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
+    f = height / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
+    local = (scene.cell_centres - d.cam_xpos[cam]) @ d.cam_xmat[cam].reshape(3, 3)
+    u = width / 2 + f * local[:, 0] / -local[:, 2]
+    v = height / 2 - f * local[:, 1] / -local[:, 2]
+    return np.round(u).astype(int), np.round(v).astype(int)
+
+
+def test_greedy_video_shows_black_cells_turning_white(run, capsys):
+    doc = render(capsys, run)
+    frames = iio.imread(doc["video"])
+    assert frames.shape == (doc["frames"], H, W, 3)
+    expected = FPS * (HOLD_START + HOLD_END + doc["arm_s"])
+    assert abs(doc["frames"] - expected) <= 2
+    assert doc["episodes"][0]["touched"] == [7, 4, 3, 0] and doc["moves_off_target"] == 0
+    u, v = cell_pixels(W, H)
+    luma = frames.mean(axis=3)
+    first, last = luma[0][v, u], luma[-1][v, u]
+    black = Board.from_spec(CONFIG_A_SPEC).black_cells()
+    for cell in range(8):
+        if cell in black:  # black at the start, white once touched
+            assert first[cell] < 80 < 150 < last[cell], (cell, first[cell], last[cell])
+        else:
+            assert first[cell] > 150 and last[cell] > 150, cell
+    still = iio.imread(doc["png"])
+    assert still.shape == (H, W, 3)
+    assert np.abs(still.astype(int) - frames[-1]).mean() < 8  # the last frame (after coding)
+
+
+def test_recorded_episodes_replay_as_trained(run, capsys):
+    doc = render(capsys, run, "--episodes", "first,last", "--out", str(run / "e.mp4"))
+    assert [e["title"] for e in doc["episodes"]] == ["EPISODE 0", "EPISODE 5"]
+    assert doc["replays_differing_from_training"] == 0
+    assert len(iio.imread(run / "e.mp4")) == doc["frames"]
+
+
+def test_bad_render_options_are_one_line_errors(run, capsys):
+    for args in (["--size", "12"], ["--episodes", "greedy,sideways"], ["--episodes", "99"]):
+        assert main(["render", str(run), *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("minarm render: error:") and err.count("\n") == 1
+
+
+def test_overlay_text_draws_into_the_frame():
+    image = np.zeros((40, 200, 3), dtype=np.uint8)
+    draw_text_block(image, ["EPISODE 3", "n_s 1.00"], x=2, y=2, scale=1)
+    assert image.max() == 255 and (image == 255).all(axis=2).sum() > 40
