@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from ik.kinematics import Kinematics
 
 MAX_DURATION_MS = 60_000
+SETTLE_TOLERANCE_URAD = 500  # measured within 0.5 mrad of the target counts as reached
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,6 +159,33 @@ def duration_to_ms(duration: float) -> int:
     if not math.isfinite(duration) or duration <= 0:
         raise ValueError(f"move duration must be a positive number of seconds, got {duration}")
     return max(1, math.ceil(duration * 1e3 - 1e-9))
+
+
+def move_request(
+    config: ArmConfig, target_id: int, q: np.ndarray, duration: float
+) -> tuple[np.ndarray, int]:
+    """A move's arguments checked on the host and put in wire units (pose urad, whole ms)."""
+    if not isinstance(target_id, int) or not 0 < target_id < 2**32:
+        raise ValueError(f"target_id must be an integer in 1..2**32-1, got {target_id!r}")
+    q_urad = to_urad(np.asarray(q, dtype=float).reshape(-1))
+    if len(q_urad) != config.n:
+        raise ValueError(f"need {config.n} joint targets, got {len(q_urad)}")
+    return q_urad, duration_to_ms(duration)
+
+
+def gate_move(target_id: int, last_target: int, faults: int, busy: bool) -> Result | None:
+    """The device's checks before the limit rules, in protocol §7 order (None: go on)."""
+    if target_id == 0:
+        return Result.BAD_TARGET_ID
+    if target_id <= last_target:
+        return Result.DUPLICATE
+    if faults & Fault.ESTOP:
+        return Result.ESTOPPED
+    if faults:
+        return Result.FAULTED
+    if busy:
+        return Result.BUSY
+    return None
 
 
 def _ack_status_of(result: Result, adjust: Adjust) -> AckStatus:

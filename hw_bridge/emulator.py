@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from hw_bridge import messages as m
-from hw_bridge.bridge import ArmConfig, plan_move
+from hw_bridge.bridge import SETTLE_TOLERANCE_URAD, ArmConfig, gate_move, plan_move
 from hw_bridge.faults import Fault, FaultPlan
 from hw_bridge.framing import (
     FLAG_EVENT,
@@ -44,7 +44,6 @@ from hw_bridge.framing import (
 from ik.trajectory import Segment
 
 _WATCHDOG = int(m.Fault.WATCHDOG)  # plain int: enum operators cost a microsecond each
-SETTLE_TOLERANCE_URAD = 500  # measured within 0.5 mrad of the target counts as reached
 _BAUD_OF_SPEED = {
     getattr(termios, name): int(name[1:])
     for name in dir(termios)
@@ -728,18 +727,13 @@ class DeviceEmulator:
                 result, 0, req.target_id, self._last_target, req.duration_ms, 0, req.q
             )
 
-        if req.target_id == 0:
-            return answer(m.Result.BAD_TARGET_ID)
-        if req.target_id <= self._last_target:
-            if req.target_id == self._last_target and self._last_move is not None:
-                return self._last_move._replace(result=m.Result.DUPLICATE)
-            return answer(m.Result.DUPLICATE)
-        if self._faults & m.Fault.ESTOP:
-            return answer(m.Result.ESTOPPED)
-        if self._faults:
-            return answer(m.Result.FAULTED)
-        if self._segment is not None or self._settling:
-            return answer(m.Result.BUSY)
+        busy = self._segment is not None or self._settling
+        refused = gate_move(req.target_id, self._last_target, self._faults, busy)
+        repeat = refused == m.Result.DUPLICATE and req.target_id == self._last_target
+        if repeat and self._last_move is not None:
+            return self._last_move._replace(result=m.Result.DUPLICATE)
+        if refused is not None:
+            return answer(refused)
         plan = plan_move(
             self.config,
             m.to_urad(self._setpoint),

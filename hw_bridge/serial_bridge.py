@@ -23,8 +23,8 @@ from hw_bridge.bridge import (
     DeviceInfo,
     MoveAck,
     MoveDone,
-    duration_to_ms,
     move_ack,
+    move_request,
 )
 from hw_bridge.errors import (
     BridgeError,
@@ -347,12 +347,7 @@ class SerialBridge:
     def move(
         self, target_id: int, q: np.ndarray, duration: float, *, clamp: bool = False
     ) -> MoveAck:
-        if not isinstance(target_id, int) or not 0 < target_id < 2**32:
-            raise ValueError(f"target_id must be an integer in 1..2**32-1, got {target_id!r}")
-        q_urad = m.to_urad(np.asarray(q, dtype=float).reshape(-1))
-        if len(q_urad) != self.config.n:
-            raise ValueError(f"need {self.config.n} joint targets, got {len(q_urad)}")
-        duration_ms = duration_to_ms(duration)
+        q_urad, duration_ms = move_request(self.config, target_id, q, duration)
         with self._lock:
             if target_id <= self._last_acked:
                 return MoveAck(

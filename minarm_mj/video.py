@@ -197,6 +197,7 @@ def render_clips(
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".mp4")
+    os.fchmod(fd, 0o644)  # mkstemp's 0600 would hide the video from others
     os.close(fd)
     tmp = Path(tmp_name)
     wall0 = time.perf_counter()

@@ -36,7 +36,7 @@ def _serve(link: str, kwargs: dict[str, Any], ready: Any, stop: Any, out: Any) -
     emu = DeviceEmulator(model_arm_config(), link, **kwargs).start()
     ready.set()
     stop.wait()
-    out.put([e.__dict__ for e in emu.record])
+    out.put({"record": [e.__dict__ for e in emu.record], "by_fault": emu.counters.by_fault})
     emu.stop()
 
 
@@ -55,10 +55,12 @@ class EmulatorProcess:
             raise RuntimeError("emulator process did not start")
 
     def record(self) -> list[Executed]:
+        """Stop the emulator; its execution record (and `by_fault`: faults injected by kind)."""
         self._stop.set()
-        rows = self._out.get(timeout=60)
+        out = self._out.get(timeout=60)
         self._proc.join(timeout=30)
-        return [Executed(**r) for r in rows]
+        self.by_fault: dict[str, int] = out["by_fault"]
+        return [Executed(**r) for r in out["record"]]
 
 
 def _config():
@@ -150,6 +152,29 @@ def bench_decoder(megabytes: int, chunk: int = 4096) -> dict[str, float]:
     }
 
 
+def count_executions(
+    record: list[Executed], expected: dict[int, tuple[int, ...]]
+) -> dict[str, int]:
+    """The emulator's own record against the targets sent (target id -> pose in urad)."""
+    seen: list[int] = []
+    duplicated = reissued = wrong_pose = 0
+    for e in record:
+        wrong_pose += e.q_urad != expected.get(e.target_id)
+        if seen and e.target_id == seen[-1] and e.reissue:
+            reissued += 1  # the flagged re-issue of the same absolute pose after a cold reset
+        elif e.target_id in seen:
+            duplicated += 1
+        else:
+            seen.append(e.target_id)
+    return {
+        "duplicated": duplicated,
+        "skipped": len(set(expected) - set(seen)),
+        "out_of_order": int(seen != sorted(seen)),
+        "wrong_pose": wrong_pose,
+        "flagged_reissues": reissued,
+    }
+
+
 def bench_faults(n: int, every: int, seed: int) -> dict[str, Any]:
     config = _config()
     emu = EmulatorProcess(faults=f"every={every},seed={seed}", seed=seed)
@@ -163,27 +188,12 @@ def bench_faults(n: int, every: int, seed: int) -> dict[str, Any]:
         recoveries = bridge.recoveries
         link = bridge.link.counters
     wall = time.perf_counter() - start
-    record = emu.record()
     expected = {i: tuple(int(v) for v in m.to_urad(q)) for i, q in enumerate(targets, start=1)}
-    seen: list[int] = []
-    duplicated = reissued = wrong_pose = 0
-    for e in record:
-        wrong_pose += e.q_urad != expected.get(e.target_id)
-        if seen and e.target_id == seen[-1] and e.reissue:
-            reissued += 1  # the flagged re-issue of the same absolute pose after a cold reset
-        elif e.target_id in seen:
-            duplicated += 1
-        else:
-            seen.append(e.target_id)
     return {
         "targets": n,
         "fault_every": every,
         "wall_s": wall,
-        "duplicated": duplicated,
-        "skipped": len(set(expected) - set(seen)),
-        "out_of_order": int(seen != sorted(seen)),
-        "wrong_pose": wrong_pose,
-        "flagged_reissues": reissued,
+        **count_executions(emu.record(), expected),
         "recoveries": recoveries,
         "retransmits": link.retransmits,
         "stale_replies": link.stale_replies,

@@ -1,5 +1,6 @@
 """A 7-joint test arm independent of the MJCF (so link tests do not move when the model
-does), an emulator on a real pty and a SerialBridge connected to it."""
+does), an emulator on a real pty and a SerialBridge connected to it; and the model's scene
+(built once per session) for SimBridge and replay tests."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import pytest
 from hw_bridge.bridge import ArmConfig, Bridge, BridgeEvent
 from hw_bridge.emulator import DeviceEmulator, Executed
 from hw_bridge.serial_bridge import SerialBridge
+from minarm_mj.scene import Scene, build_scene
 
 N = 7
 
@@ -37,6 +39,12 @@ def make_config() -> ArmConfig:
 @pytest.fixture
 def config() -> ArmConfig:
     return make_config()
+
+
+@pytest.fixture(scope="session")
+def scene() -> Scene:
+    """The default 4x2 board scene with its cell table (shared: SimBridge resets it)."""
+    return build_scene()
 
 
 @pytest.fixture

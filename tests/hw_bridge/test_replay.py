@@ -1,0 +1,254 @@
+"""Replay of a small run through SimBridge and SerialBridge + emulator, the replay log, and
+`minarm compare`: in process, with faults, and end to end through the CLI."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hw_bridge import messages as m
+from hw_bridge.bridge import ArmConfig
+from hw_bridge.compare import compare_logs
+from hw_bridge.emulator import DeviceEmulator
+from hw_bridge.replay import (
+    PRESS,
+    LogContents,
+    ReplayLog,
+    ReplayLogError,
+    ReplayTask,
+    plan_moves,
+    read_log,
+    replay,
+)
+from learning.board import Board
+from minarm_mj.cli import main
+from minarm_mj.commands.emulator import model_arm_config
+from minarm_mj.commands.replay import connect, load_source, make_task, open_bridge
+from minarm_mj.scene import Scene
+from minarm_mj.simulator import PHASES, Simulator
+from tests.hw_bridge.conftest import assert_exactly_once
+
+MOVE_TIME = 0.3
+
+
+def _cli(*argv: str) -> tuple[int, str]:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(list(argv))
+    return code, out.getvalue()
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("run") / "tiny"
+    code, _ = _cli(
+        "train", "--backend", "logic", "--agent", "factored", "--actions", "30",
+        "--out", str(folder), "--no-plots", "--json",
+    )  # fmt: skip
+    assert code == 0
+    return folder
+
+
+@pytest.fixture
+def task(run_dir: Path, scene: Scene) -> ReplayTask:
+    source = load_source(run_dir)
+    return make_task(
+        scene, source.board, source.start, source.cells, source.v_b, MOVE_TIME, source.header
+    )
+
+
+def _replay(port: str, scene: Scene, task: ReplayTask, log: Path) -> None:
+    bridge = open_bridge(port, 1_000_000, scene)
+    info = connect(bridge, task)
+    try:
+        with ReplayLog(log) as writer:
+            replay(bridge, info, task, writer)
+    finally:
+        bridge.close()
+
+
+def assert_log_executed_once(record: list, log: LogContents) -> int:
+    """The emulator's own record against the log: every target id the replay used (a move a
+    reset aborted is sent again under the next id) ran once, in order, with its q_cmd."""
+    poses = [s["q_cmd"] for s in log.steps for _ in range(1 + len(s["aborted_target_ids"]))]
+    return assert_exactly_once(record, np.array(poses), log.header["first_target_id"])
+
+
+def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
+    """The replay's legs are the simulator's own lift -> transfer -> press waypoints, with its
+    shares of the move time (5 s per cell: nothing is stretched)."""
+    table = scene.cell_table
+    cells = [7, 7, 4]
+    sim = Simulator(scene, move_time=5.0)
+    sim.rest_above(6)
+    moves = plan_moves(table.hover, table.touch, 6, cells, 5.0, PHASES)
+    assert [moves[0].phase, moves[-1].phase] == ["approach", "retreat"]
+    assert np.array_equal(moves[-1].q_cmd, table.hover[4])
+    for k, cell in enumerate(cells, start=1):
+        trajectory = sim.press_trajectory(table.hover[cell], table.touch[cell])
+        mine = [mv for mv in moves if mv.cell_step == k and mv.phase != "retreat"]
+        assert [mv.phase for mv in mine][-1] == PRESS
+        assert np.array_equal([mv.q_cmd for mv in mine], [s.q1 for s in trajectory.segments])
+        assert np.allclose([mv.duration for mv in mine], [s.duration for s in trajectory.segments])
+        sim.execute_cell(cell)
+
+
+def test_sim_and_emulator_replays_compare_equal(
+    run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
+) -> None:
+    emu = make_emulator(config=model_arm_config())
+    _replay(emu.port, scene, task, tmp_path / "serial.jsonl")
+    _replay("sim", scene, task, tmp_path / "sim.jsonl")
+    a, b = read_log(tmp_path / "serial.jsonl"), read_log(tmp_path / "sim.jsonl")
+    assert assert_log_executed_once(emu.record, a) == 0
+    assert [s["target_id"] for s in a.steps] == list(range(1, len(task.moves) + 1))
+    assert a.completed and b.completed and not a.truncated
+    assert a.header["bridge"]["kind"] == "serial" and b.header["bridge"]["kind"] == "sim"
+    assert a.header["policy_hash"] == b.header["policy_hash"]
+    presses = [s for s in b.steps if s["phase"] == PRESS]
+    assert [s["touch"] for s in presses] == list(task.cells)  # every press hit its cell
+    assert b.end["final_board"] == task.board.spec(0) and b.end["return"] == -7.0
+    result = compare_logs(a, b)
+    assert result.equal, result.differences
+    assert result.reissued == {"a": [], "b": []}
+    # and a replay that went elsewhere is told apart
+    other = make_task(scene, task.board, task.start, task.cells[:-1], task.v_b, MOVE_TIME)
+    _replay("sim", scene, other, tmp_path / "short.jsonl")
+    worse = compare_logs(a, read_log(tmp_path / "short.jsonl"))
+    assert not worse.equal and any("cells" in d for d in worse.differences)
+
+
+def test_replay_with_faults_compares_equal_and_lists_reissues(
+    scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
+) -> None:
+    # every kind of the matrix a pty can express but "gone", about every 8th frame
+    emu = make_emulator(config=model_arm_config(), faults="every=8,seed=4")
+    _replay(emu.port, scene, task, tmp_path / "faults.jsonl")
+    _replay("sim", scene, task, tmp_path / "sim.jsonl")
+    a = read_log(tmp_path / "faults.jsonl")
+    reissues = assert_log_executed_once(emu.record, a)
+    assert emu.counters.faults >= 5
+    result = compare_logs(a, read_log(tmp_path / "sim.jsonl"))
+    assert result.equal, result.differences
+    step_of = {t: s["step"] for s in a.steps for t in (s["target_id"], *s["aborted_target_ids"])}
+    flagged = sorted({step_of[e.target_id] for e in emu.record if e.reissue})
+    assert result.reissued["a"] == flagged and reissues <= len(flagged)  # repeats are flagged
+    assert any(e.get("event") == "recover" for e in a.events)
+
+
+def test_cli_end_to_end_emulator_replay_compare(run_dir: Path, tmp_path: Path) -> None:
+    link = tmp_path / "ttyMINARM"
+    cli = [sys.executable, "-m", "minarm_mj.cli"]
+    emulator = subprocess.Popen(
+        [*cli, "emulator", "--link", str(link), "--faults", "every=20,seed=2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        assert emulator.stdout is not None
+        assert emulator.stdout.readline().decode().strip() == str(link)
+        common = [str(run_dir), "--move-time", str(MOVE_TIME), "--json"]
+        for port, log in ((str(link), "a.jsonl"), ("sim", "b.jsonl")):
+            out = subprocess.run(
+                [*cli, "replay", *common, "--port", port, "--log", str(tmp_path / log)],
+                capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+            assert out.returncode == 0, out.stderr
+            assert json.loads(out.stdout)["final_board"] == "WW/WW/WW/WW"
+    finally:
+        emulator.terminate()
+        _, err = emulator.communicate(timeout=20)
+    steps = len(read_log(tmp_path / "b.jsonl").steps)
+    executed, injected = re.search(r"(\d+) moves executed, (\d+) faults", err.decode()).groups()
+    assert int(executed) >= steps and int(injected) > 0
+    out = subprocess.run(
+        [*cli, "compare", str(tmp_path / "a.jsonl"), str(tmp_path / "b.jsonl"), "--json"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+    doc = json.loads(out.stdout)
+    assert doc["equal"] and doc["steps"] == steps and doc["final_error_rad"] <= 1e-3
+
+
+def _foreign_config() -> ArmConfig:
+    model = model_arm_config()
+    return ArmConfig(
+        model.joint_names, model.lower, model.upper, model.velocity_limit * 2, model.home
+    )
+
+
+@pytest.mark.parametrize("mismatch", ["limits", "schema"])
+def test_a_foreign_device_is_refused_before_anything_moves(
+    mismatch: str, run_dir: Path, make_emulator, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    if mismatch == "limits":
+        emu: DeviceEmulator = make_emulator(config=_foreign_config())
+    else:
+        emu = make_emulator(config=model_arm_config(), schema_hash=m.SCHEMA_HASH ^ 1)
+    log = tmp_path / "refused.jsonl"
+    code = main(["replay", str(run_dir), "--port", emu.port, "--log", str(log)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1
+    assert err.startswith("minarm replay: error: refusing to replay:")
+    assert ("limits hash" if mismatch == "limits" else "schema") in err
+    assert emu.record == [] and not log.exists()
+
+
+def test_dry_run_prints_the_plan_and_moves_nothing(run_dir: Path, task: ReplayTask) -> None:
+    code, out = _cli("replay", str(run_dir), "--dry-run", "--move-time", str(MOVE_TIME), "--json")
+    doc = json.loads(out)
+    assert code == 0 and [tuple(rc) for rc in doc["cells"]] == [
+        task.board.rc(c) for c in task.cells
+    ]
+    assert [mv["q_cmd"] for mv in doc["moves"]] == [mv.q_cmd.tolist() for mv in task.moves]
+    target_ids = [mv["step"] for mv in doc["moves"]]
+    assert target_ids == list(range(1, len(task.moves) + 1))
+
+
+def test_truncated_last_line_is_dropped_and_a_bad_line_refused(
+    scene: Scene, task: ReplayTask, tmp_path: Path
+) -> None:
+    full = tmp_path / "full.jsonl"
+    _replay("sim", scene, task, full)
+    text = full.read_text()
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text(text[: len(text) - 40])  # a crash in the middle of the end record
+    log = read_log(cut)
+    assert log.truncated and log.end is None and len(log.steps) == len(task.moves)
+    code, out = _cli("compare", str(full), str(cut), "--json")
+    doc = json.loads(out)
+    assert code == 1 and doc["truncated"] == {"a": False, "b": True}
+    assert any("did not complete (truncated)" in d for d in doc["differences"])
+    lines = text.splitlines(keepends=True)
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("".join(lines[:3]) + lines[3][:20] + "\n" + "".join(lines[4:]))
+    with pytest.raises(ReplayLogError, match=r"bad\.jsonl:4: not a JSON record"):
+        read_log(bad)
+    assert _cli("compare", str(full), str(bad))[0] == 2
+
+
+def test_a_recorded_episode_replays_its_commanded_cells(tmp_path: Path) -> None:
+    from minarm_mj.moves import MOVES, read_moves
+
+    folder = tmp_path / "arm"
+    code, _ = _cli(
+        "train", "--backend", "mujoco", "--agent", "factored", "--actions", "8",
+        "--out", str(folder), "--no-plots", "--json",
+    )  # fmt: skip
+    assert code == 0
+    code, out = _cli("replay", str(folder), "--episode", "0", "--dry-run", "--json")
+    doc = json.loads(out)
+    board = Board.from_spec(doc["board"])
+    commanded = read_moves(folder / MOVES).episode_actions(0)
+    assert code == 0 and doc["source"] == "episode 0"
+    assert [board.index(*rc) for rc in doc["cells"]] == commanded
+    code, out = _cli("replay", str(folder), "--episode", "7", "--dry-run")
+    assert code == 2
