@@ -34,12 +34,12 @@ import numpy as np
 from hw_bridge.bridge import ArmConfig, Bridge, DeviceInfo, MoveAck, MoveDone
 from hw_bridge.errors import BridgeError
 from hw_bridge.messages import DoneResult, EventKind
+from ik.trajectory import cell_move_legs
 from learning.board import Board, State
 from learning.reward import step as board_step
 
 SCHEMA = "minarm-replay/1"
 APPROACH, LIFT, TRANSFER, PRESS, RETREAT = "approach", "lift", "transfer", "press", "retreat"
-STILL = 1e-9  # rad: a leg shorter than this is left out (as in the simulator's cell move)
 MAX_RESENDS = 3  # a step whose move device resets abort more often than this fails
 
 
@@ -64,22 +64,6 @@ class PlannedMove:
     duration: float  # nominal seconds; the device stretches to its velocity limits
 
 
-def cell_legs(
-    points: Sequence[np.ndarray], phases: Sequence[float], move_time: float
-) -> list[tuple[int, np.ndarray, float]]:
-    """(phase index, end point, nominal duration) of the legs between `points` that move;
-    the share of a leg left out goes to the others (the simulator's cell move rule)."""
-    legs = [
-        (i, np.asarray(b, dtype=float), share)
-        for i, (a, b, share) in enumerate(zip(points[:-1], points[1:], phases, strict=True))
-        if np.abs(np.asarray(b) - a).max() > STILL
-    ]
-    if not legs:
-        return [(len(phases) - 1, np.asarray(points[-1], dtype=float), move_time)]
-    total = sum(share for _, _, share in legs)
-    return [(i, q, move_time * share / total) for i, q, share in legs]
-
-
 def plan_moves(
     hover: np.ndarray,
     touch: np.ndarray,
@@ -100,7 +84,7 @@ def plan_moves(
     setpoint, lift = hover[start_cell], hover[start_cell]
     for k, cell in enumerate(cells, start=1):
         points = [setpoint, lift, hover[cell], touch[cell]]
-        for phase, q, duration in cell_legs(points, phases, move_time):
+        for phase, q, duration in cell_move_legs(points, move_time, phases):
             moves.append(PlannedMove(len(moves) + 1, k, cell, names[phase], q.copy(), duration))
         setpoint, lift = touch[cell], hover[cell]
     if cells:

@@ -3,6 +3,7 @@ the device emulator and replay, so their trajectories compare point by point."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,3 +97,26 @@ class Trajectory:
         lengths = np.array([s.duration for s in self.segments])[i]
         s = min_jerk((t - self.starts[i]) / lengths)
         return q0 + (q1 - q0) * s[:, None]
+
+
+CELL_MOVE_PHASES = (0.2, 0.6, 0.2)  # shares of a cell move's time: lift, transfer, press
+STILL = 1e-9  # rad: a leg shorter than this is left out
+
+
+def cell_move_legs(
+    points: Sequence[np.ndarray], move_time: float, phases: Sequence[float] = CELL_MOVE_PHASES
+) -> list[tuple[int, np.ndarray, float]]:
+    """(phase index, end point, nominal duration) of the legs between `points` that move.
+
+    The one cell-move rule of simulator and replay: a leg that would not move is left out
+    and its share of the move time goes to the others, so both send the same setpoints.
+    """
+    legs = [
+        (i, np.asarray(b, dtype=float), share)
+        for i, (a, b, share) in enumerate(zip(points[:-1], points[1:], phases, strict=True))
+        if np.abs(np.asarray(b) - a).max() > STILL
+    ]
+    if not legs:
+        return [(len(phases) - 1, np.asarray(points[-1], dtype=float), move_time)]
+    total = sum(share for _, _, share in legs)
+    return [(i, q, move_time * share / total) for i, q, share in legs]

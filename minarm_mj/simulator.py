@@ -24,17 +24,15 @@ import mujoco
 import numpy as np
 
 from ik.cell_table import CellTable
-from ik.trajectory import Trajectory, stretched_duration
+from ik.trajectory import Trajectory, cell_move_legs, stretched_duration
 from minarm_mj.scene import Scene
 
 DEFAULT_CONTROL_HZ = 100.0
 DEFAULT_MOVE_TIME = 1.0  # s, nominal lift + transfer + press (the paper's ~1 s per move)
-PHASES = (0.2, 0.6, 0.2)  # shares of the move time: lift, transfer, press
 SETTLE_XY = 1e-3  # m, tip to target in the table plane
 SETTLE_SPEED = 5e-3  # m/s, tip speed
 SETTLE_HOLD = 0.02  # s the settled condition must hold
 SETTLE_TIMEOUT = 0.5  # s after the trajectory ends before the move gives up
-_STILL = 1e-9  # rad; a segment shorter than this is left out
 
 Tick = Callable[[], None]
 
@@ -209,17 +207,14 @@ class Simulator:
         start = self.data.ctrl[self._act].copy()
         lift = self._lift if self._lift is not None else start
         points = [start, lift, np.asarray(hover, float), np.asarray(touch, float)]
-        legs = [
-            (a, b, share)
-            for a, b, share in zip(points[:-1], points[1:], PHASES, strict=True)
-            if np.abs(b - a).max() > _STILL
-        ]
-        if not legs:
-            legs = [(start, points[-1], 1.0)]
-        total = sum(share for _, _, share in legs)
+        legs = cell_move_legs(points, move_time)
         limit = self.scene.kin.velocity_limit
-        durations = [stretched_duration(a, b, move_time * s / total, limit) for a, b, s in legs]
-        return Trajectory(np.stack([legs[0][0], *(b for _, b, _ in legs)]), np.array(durations))
+        ends = [start, *(q for _, q, _ in legs)]
+        durations = [
+            stretched_duration(a, b, d, limit)
+            for a, b, (_, _, d) in zip(ends[:-1], ends[1:], legs, strict=True)
+        ]
+        return Trajectory(np.stack(ends), np.array(durations))
 
     def press(
         self,

@@ -31,13 +31,13 @@ from hw_bridge.replay import (
 )
 from hw_bridge.serial_bridge import SerialBridge
 from ik.cell_table import HOVER_HEIGHT, PRESS_DEPTH
+from ik.trajectory import CELL_MOVE_PHASES as PHASES
 from learning.board import Board, State
 from learning.runs import AGENT, CONFIG, EPISODES, load_agent, read_episodes
 from learning.training import greedy_path
 from minarm_mj.cli import UsageError
 from minarm_mj.scene import BoardLayout, Scene, build_scene
 from minarm_mj.sim_bridge import SimBridge, scene_arm_config
-from minarm_mj.simulator import PHASES
 
 NAME = "replay"
 HELP = "Replay a run's greedy sequence (or an episode) on the simulator or the board; log it."

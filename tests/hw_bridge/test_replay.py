@@ -28,12 +28,13 @@ from hw_bridge.replay import (
     read_log,
     replay,
 )
+from ik.trajectory import CELL_MOVE_PHASES as PHASES
 from learning.board import Board
 from minarm_mj.cli import main
 from minarm_mj.commands.emulator import model_arm_config
 from minarm_mj.commands.replay import connect, load_source, make_task, open_bridge
 from minarm_mj.scene import Scene
-from minarm_mj.simulator import PHASES, Simulator
+from minarm_mj.simulator import Simulator
 from tests.hw_bridge.conftest import assert_exactly_once
 
 MOVE_TIME = 0.3
