@@ -294,7 +294,13 @@ class SerialBridge:
                         raise
                     except RECOVERABLE as again:
                         self._log("recover_failed", attempt=attempt, detail=str(again))
-            return op()
+            try:
+                return op()
+            except RECOVERABLE as exc:  # same kind, but say that recovery was tried and why
+                note = f"gave up after {self._max_recoveries} recoveries in one call: {exc}"
+                if isinstance(exc, DeviceReset):
+                    raise DeviceReset(note, exc.boot_id) from exc
+                raise type(exc)(note) from exc
 
     def _heartbeat_loop(self) -> None:
         assert self._heartbeat is not None
