@@ -113,7 +113,7 @@ def test_hung_device_is_a_link_timeout(make_emulator) -> None:
     bridge = SerialBridge(emu.port, config=make_config(), seed=1, max_recoveries=2)
     bridge.connect()
     try:
-        with pytest.raises(LinkTimeout, match="gave up after 2 recoveries.*no reply"):
+        with pytest.raises(LinkTimeout, match=r"gave up after 2 recoveries.*no reply"):
             run_targets(bridge, poses(5))
     finally:
         bridge.close()

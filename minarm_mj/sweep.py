@@ -1,0 +1,315 @@
+"""Running a sweep: every (cell, seed) is one `minarm train` run on a process pool or Ray.
+
+A worker runs the train command in-process through the CLI entry point, so the sweep never
+duplicates training and follows whatever `minarm train` does. A run folder is finished when
+it holds summary.json (train writes it last), failed when it holds error.json (and
+train.log), unfinished otherwise (a killed sweep); resume skips the finished ones and runs
+the rest afresh. On a Ray cluster a worker may sit on another machine: it trains into its
+own temporary folder and ships the files back, and the driver writes them, so no shared
+file system is needed.
+
+Failures never stop the sweep: a run whose train fails, or whose worker process dies (tried
+twice), is recorded with its one-line error and the rest go on.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import multiprocessing as mp
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import redirect_stderr, redirect_stdout
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from learning.runs import SUMMARY, write_atomic, write_json
+from minarm_mj.results import ERROR, LOG, aggregate_sweep
+from minarm_mj.sweep_config import RunJob, SweepPlan
+
+PLAN = "sweep.json"
+TMP_PREFIX = ".tmp-"
+POOL_ATTEMPTS = 2  # a run whose worker process died is tried once more
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    run_dir: str
+    ok: bool
+    error: str | None
+    wall_s: float
+    files: dict[str, bytes] | None = None  # shipped back by a remote worker
+
+
+@dataclass
+class SweepResult:
+    runs: int
+    skipped: int = 0
+    completed: int = 0
+    failed: int = 0
+    wall_s: float = 0.0
+    failures: list[dict[str, str]] = field(default_factory=list)
+
+
+# --- the worker side ---------------------------------------------------------------------
+
+
+def _train(job: RunJob, folder: Path) -> tuple[bool, str | None]:
+    """`minarm train ... --out folder` in this process; its output goes to train.log.
+
+    Only a run that exits 0 counts as finished: one stopped by a signal (train writes its
+    summary and exits 130 / 143) loses its summary.json, so a resumed sweep runs it again.
+    """
+    from minarm_mj import cli  # the worker's first job pays for the import, not the driver
+
+    log = io.StringIO()
+    error = None
+    with redirect_stdout(log), redirect_stderr(log):
+        try:
+            rc = cli.main(["train", *job.argv, "--out", str(folder)])
+        except SystemExit as exc:  # argparse rejected an argument
+            rc = exc.code if isinstance(exc.code, int) else 2
+        except Exception as exc:
+            traceback.print_exc()
+            rc = 1
+            error = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    text = log.getvalue()
+    folder.mkdir(parents=True, exist_ok=True)
+    write_atomic(folder / LOG, text.encode())
+    if rc == 0 and (folder / SUMMARY).is_file():
+        return True, None
+    (folder / SUMMARY).unlink(missing_ok=True)
+    if error is None:
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        error = lines[-1].removeprefix("minarm train: error: ") if lines else f"exit code {rc}"
+    record_failure(folder, error, job.argv)
+    return False, error
+
+
+def record_failure(folder: Path, error: str, argv: Iterable[str]) -> None:
+    write_json(folder / ERROR, {"error": error, "argv": list(argv)})
+
+
+def execute(job: RunJob) -> RunOutcome:
+    """A worker on the driver's machine: train straight into the run folder.
+
+    train writes summary.json last, so a folder without it is unfinished whatever else it
+    holds; a stale one (failed or killed earlier) is cleared first.
+    """
+    folder = Path(job.run_dir)
+    t0 = time.perf_counter()
+    if folder.exists():
+        shutil.rmtree(folder)
+    ok, error = _train(job, folder)
+    return RunOutcome(job.run_dir, ok, error, time.perf_counter() - t0)
+
+
+def execute_shipped(job: RunJob) -> RunOutcome:
+    """A worker on another machine: train in a private folder and return its files."""
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="minarm-run-") as tmp:
+        ok, error = _train(job, Path(tmp))
+        files = {p.name: p.read_bytes() for p in Path(tmp).iterdir() if p.is_file()}
+    return RunOutcome(job.run_dir, ok, error, time.perf_counter() - t0, files)
+
+
+def _write_shipped(outcome: RunOutcome) -> None:
+    """Files from a remote worker: written to a temporary folder, then moved into place."""
+    final = Path(outcome.run_dir)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f"{TMP_PREFIX}{final.name}-"))
+    for name, data in (outcome.files or {}).items():
+        if "/" in name or name.startswith("."):
+            raise ValueError(f"a worker shipped a file with a bad name: {name!r}")
+        write_atomic(tmp / name, data)
+    if final.exists():
+        shutil.rmtree(final)
+    tmp.replace(final)
+
+
+# --- the driver side ---------------------------------------------------------------------
+
+
+def _failed_outcome(job: RunJob, error: str) -> RunOutcome:
+    """A run that never finished a folder of its own (setup error, dead worker)."""
+    folder = Path(job.run_dir)
+    (folder / SUMMARY).unlink(missing_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    record_failure(folder, error, job.argv)
+    return RunOutcome(job.run_dir, False, error, 0.0)
+
+
+def run_local(jobs: list[RunJob], workers: int) -> Iterator[RunOutcome]:
+    """A spawn process pool (never fork: a worker may hold an EGL context or MuJoCo)."""
+    attempts = dict.fromkeys((j.run_dir for j in jobs), 0)
+    todo = list(jobs)
+    context = mp.get_context("spawn")
+    while todo:
+        retry: list[RunJob] = []
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=context) as pool:
+            futures = {pool.submit(execute, job): job for job in todo}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    job = futures[future]
+                    try:
+                        yield future.result()
+                    except BrokenProcessPool:
+                        attempts[job.run_dir] += 1
+                        if attempts[job.run_dir] < POOL_ATTEMPTS:
+                            retry.append(job)
+                        else:
+                            yield _failed_outcome(job, "the worker process died (tried twice)")
+        todo = retry
+
+
+def run_ray(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[RunOutcome]:
+    """Ray tasks, one CPU each; a local instance sized to `workers` unless `address`.
+
+    On a local instance the workers share this file system and write the run folders
+    themselves; on a cluster (`address`) they ship the files back.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray back end needs ray: pip install 'minarm[ray]'") from None
+    import logging
+
+    started = not ray.is_initialized()
+    if started:
+        quiet = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR}
+        if address:
+            ray.init(address=address, **quiet)
+        else:
+            ray.init(num_cpus=workers, **quiet)
+    try:
+        worker = execute_shipped if address else execute
+        task = ray.remote(num_cpus=1, max_retries=POOL_ATTEMPTS - 1)(worker)
+        refs = {task.remote(job): job for job in jobs}
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            for ref in done:
+                job = refs.pop(ref)
+                try:
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                    yield _failed_outcome(job, f"ray task failed: {type(exc).__name__} {first}")
+                    continue
+                if outcome.files is not None:
+                    _write_shipped(outcome)
+                yield RunOutcome(outcome.run_dir, outcome.ok, outcome.error, outcome.wall_s)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _clear_stale(out: Path) -> None:
+    runs = out / "runs"
+    if runs.is_dir():
+        for tmp in runs.glob(f"*/{TMP_PREFIX}*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def prepare(plan: SweepPlan, out: Path, resume: bool) -> tuple[list[RunJob], int]:
+    """Write the plan, clear what a killed sweep left; the jobs to run and how many are done."""
+    plan_path = out / PLAN
+    if not resume and (plan_path.exists() or (out / "runs").exists()):
+        raise ValueError(f"{out} already holds a sweep; pass --resume to go on, or another --out")
+    write_json(plan_path, plan.to_json())
+    _clear_stale(out)
+    todo, skipped = [], 0
+    for job in plan.jobs(out):
+        if (Path(job.run_dir) / SUMMARY).is_file():
+            skipped += 1
+        else:
+            todo.append(job)
+    return todo, skipped
+
+
+def run_sweep(
+    plan: SweepPlan,
+    out: Path,
+    *,
+    backend: str = "local",
+    workers: int = 1,
+    resume: bool = False,
+    address: str | None = None,
+    progress: bool | None = None,
+) -> SweepResult:
+    """Run every job not finished yet, then aggregate results.csv and summary.json."""
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be local or ray, got {backend!r}")
+    if address and backend != "ray":
+        raise ValueError("--address needs --backend ray")
+    t0 = time.perf_counter()
+    out = Path(out)
+    todo, skipped = prepare(plan, out, resume)
+    result = SweepResult(runs=skipped + len(todo), skipped=skipped)
+    runnable = [j for j in todo if j.error is None]
+    outcomes: list[Iterable[RunOutcome]] = [
+        (_failed_outcome(j, j.error) for j in todo if j.error is not None)
+    ]
+    if runnable:
+        if backend == "local":
+            outcomes.append(run_local(runnable, workers))
+        else:
+            outcomes.append(run_ray(runnable, workers, address))
+    bar = _progress_bar(result, progress)
+    try:
+        _consume(outcomes, result, bar)
+    finally:
+        bar.close()
+    aggregate_sweep(plan, out)
+    result.wall_s = time.perf_counter() - t0
+    return result
+
+
+def _progress_bar(result: SweepResult, show: bool | None) -> Any:
+    """tqdm on a terminal, nothing otherwise."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=result.runs,
+        initial=result.skipped,
+        unit="run",
+        file=sys.stderr,
+        disable=not (sys.stderr.isatty() if show is None else show),
+        desc="sweep",
+    )
+
+
+def _consume(streams: list[Iterable[RunOutcome]], result: SweepResult, bar: Any) -> None:
+    for stream in streams:
+        for outcome in stream:
+            if outcome.ok:
+                result.completed += 1
+            else:
+                result.failed += 1
+                result.failures.append({"run": outcome.run_dir, "error": outcome.error or ""})
+            bar.update(1)
+            bar.set_postfix(failed=result.failed, refresh=False)
+
+
+def result_json(result: SweepResult, out: Path) -> str:
+    return json.dumps(
+        {
+            "out": str(out),
+            "runs": result.runs,
+            "skipped": result.skipped,
+            "completed": result.completed,
+            "failed": result.failed,
+            "failures": result.failures,
+            "wall_s": result.wall_s,
+        }
+    )
