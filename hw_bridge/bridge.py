@@ -225,7 +225,7 @@ class MoveAck:
     clamped: bool = False
     stretched: bool = False
     reason: str = ""
-    retries: int = 0  # retransmissions and recoveries needed to get this answer
+    retries: int = 0  # retransmissions of the request that got this answer (not recoveries)
     reissued: bool = False  # the same absolute pose was sent again after a cold reset
     recovered: bool = False  # the answer came after a reconnect or reset
 

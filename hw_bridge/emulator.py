@@ -533,7 +533,7 @@ class DeviceEmulator:
         if not self._baud_ok:
             # the UART samples at the wrong rate: framing errors, and junk that looks like data
             self.counters.garbled_chunks += 1
-            self._send(bytes(self._rng.getrandbits(8) for _ in range(len(data))), now)
+            self._send(self._rng.randbytes(len(data)), now)
             return
         for body in self._decoder.feed_bodies(data):
             self._n_rx += 1
@@ -560,7 +560,8 @@ class DeviceEmulator:
             self.counters.rx_errors += 1
             return
         self.counters.rx_frames += 1
-        self._last_rx = now
+        if not frame.from_device:  # our own frames heard back must not hide a silent host
+            self._last_rx = now
         if "blackout" in kinds:
             self._blackout = int(kinds["blackout"] or 0)
         lost = self._blackout > 0
@@ -599,7 +600,7 @@ class DeviceEmulator:
         if lost or "drop_tx" in kinds:
             return
         if "garbage" in kinds:
-            burst = bytes(self._rng.getrandbits(8) for _ in range(self._rng.randint(1, 64)))
+            burst = self._rng.randbytes(self._rng.randint(1, 64))
             self._send(burst, now)
         if "bogus_len" in kinds:
             self._send(_bogus_length(reply), now)

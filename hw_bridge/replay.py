@@ -283,7 +283,7 @@ class _Replay:
         """Write the bridge's new link log entries; return how many were recoveries."""
         entries: list[dict[str, Any]] = getattr(self.bridge, "log", [])
         new = entries[self._link_seen :]
-        self._link_seen = len(entries)
+        self._link_seen += len(new)  # the heartbeat thread may append meanwhile
         for entry in new:
             self.log.write({"type": "link", "step": step, **entry})
         return sum(1 for e in new if e.get("event") == "recover")

@@ -42,7 +42,18 @@ from hw_bridge.link import Link, LinkTiming
 from hw_bridge.transport import SerialTransport
 
 T = TypeVar("T")
+E = TypeVar("E", bound=int)
 RECOVERABLE = (LinkTimeout, LinkLost, DeviceReset)
+
+
+def _wire_enum(cls: Callable[[int], E], value: int, what: str) -> E:
+    """A code from the wire that this host's table must know (a schema-equal firmware bug)."""
+    try:
+        return cls(value)
+    except ValueError:
+        raise IncompatibleFirmware(
+            f"device sent {what} {value}, unknown to protocol {PROTOCOL_VERSION}"
+        ) from None
 
 
 @dataclass
@@ -53,6 +64,7 @@ class _Pending:
     q_urad: np.ndarray
     duration_ms: int
     clamp: bool
+    exec_ms: int = 0  # the duration the device executes (after stretching), once accepted
     reissue: bool = False  # set by recovery: send again with the REISSUE flag
     reissued: bool = False
 
@@ -174,17 +186,15 @@ class SerialBridge:
     def _call(self, msg_type: m.MsgType, payload: bytes = b"", retries: int | None = None) -> Any:
         frame = self.link.request(msg_type, payload, retries)
         layout = m.REPLIES[msg_type]
-        if frame.type == m.MsgType.ERROR:
-            err = m.UNSOLICITED[m.MsgType.ERROR].unpack(frame.payload)
-            raise IncompatibleFirmware(
-                f"device answered {m.MsgType(msg_type).name} with {m.Result(err.result).name}"
-            )
+        name = m.MsgType(msg_type).name
         try:
+            if frame.type == m.MsgType.ERROR:
+                err = m.UNSOLICITED[m.MsgType.ERROR].unpack(frame.payload)
+                code = _wire_enum(m.Result, err.result, "error code")
+                raise IncompatibleFirmware(f"device answered {name} with {code.name}")
             reply = layout.unpack(frame.payload)
         except m.MessageError as exc:
-            raise IncompatibleFirmware(
-                f"malformed {m.MsgType(msg_type).name} reply: {exc}"
-            ) from exc
+            raise IncompatibleFirmware(f"malformed {name} reply: {exc}") from exc
         self._drain_events()
         return reply
 
@@ -203,7 +213,7 @@ class SerialBridge:
         if self._boot_id is None or rebooted:
             link.forget_events()
         if rebooted:
-            cause = m.ResetCause(hello.reset_cause).name.lower()
+            cause = _wire_enum(m.ResetCause, hello.reset_cause, "reset cause").name.lower()
             self._log(
                 "boot_change",
                 old=self._boot_id,
@@ -214,7 +224,6 @@ class SerialBridge:
         self._boot_id, self._epoch = hello.boot_id, hello.epoch
         link.accept_events = True
         cfg: m.ConfigReply = self._call(m.MsgType.GET_CONFIG)
-        device_cfg = ArmConfig.from_wire(cfg.joints)
         if self._expected is not None:
             if cfg.n != self._expected.n or cfg.limits_hash != self._expected.limits_hash:
                 raise LimitsMismatch(
@@ -223,7 +232,10 @@ class SerialBridge:
                     "flash the firmware built from this model"
                 )
         else:
-            self._config = device_cfg
+            try:
+                self._config = ArmConfig.from_wire(cfg.joints)
+            except ValueError as exc:
+                raise IncompatibleFirmware(f"device joint table refused: {exc}") from None
         self._info = DeviceInfo(
             "serial",
             self.port,
@@ -250,7 +262,7 @@ class SerialBridge:
                     p.target_id,
                     MoveDone(
                         p.target_id,
-                        m.DoneResult(st.done_result),
+                        _wire_enum(m.DoneResult, st.done_result, "move result"),
                         m.from_urad(st.q),
                         st.device_time_us / 1e6,
                         from_status=True,
@@ -284,7 +296,9 @@ class SerialBridge:
         with self._lock:
             for attempt in range(self._max_recoveries):
                 try:
-                    return op()
+                    result = op()
+                    self.heartbeat_error = None  # the link works again: resume the heartbeat
+                    return result
                 except WrongBaud:
                     raise
                 except RECOVERABLE as exc:
@@ -295,7 +309,9 @@ class SerialBridge:
                     except RECOVERABLE as again:
                         self._log("recover_failed", attempt=attempt, detail=str(again))
             try:
-                return op()
+                result = op()
+                self.heartbeat_error = None
+                return result
             except RECOVERABLE as exc:  # same kind, but say that recovery was tried and why
                 note = f"gave up after {self._max_recoveries} recoveries in one call: {exc}"
                 if isinstance(exc, DeviceReset):
@@ -312,7 +328,9 @@ class SerialBridge:
             try:
                 self._with_recovery(lambda: self._call(m.MsgType.PING))
             except BridgeError as exc:
-                self.heartbeat_error = exc  # the next foreground call reports the cause
+                # paused until a call gets through: the next foreground call meets the cause
+                # itself (or recovers, and the heartbeat resumes before the watchdog bites)
+                self.heartbeat_error = exc
                 self._log("heartbeat_failed", detail=str(exc))
             finally:
                 self._lock.release()
@@ -330,16 +348,16 @@ class SerialBridge:
                 p = self._pending
                 reissued = p is not None and p.target_id == msg.target_id and p.reissued
                 q = m.from_urad(msg.q[:, 1])
-                self._done[msg.target_id] = MoveDone(
-                    msg.target_id, m.DoneResult(msg.result), q, t, reissued=reissued
-                )
+                result = _wire_enum(m.DoneResult, msg.result, "move result")
+                self._done[msg.target_id] = MoveDone(msg.target_id, result, q, t, reissued=reissued)
                 self._done_acks[msg.target_id] = move_ack(
                     msg.target_id, m.Result.OK, m.Adjust(msg.adjust), msg.q[:, 0], msg.duration_ms
                 )
                 self._q_measured = q
             else:
                 q = m.from_urad(msg.q)
-                self._events.append(BridgeEvent(m.EventKind(msg.kind), t, q, msg.arg))
+                kind = _wire_enum(m.EventKind, msg.kind, "event kind")
+                self._events.append(BridgeEvent(kind, t, q, msg.arg))
 
     def events(self) -> list[BridgeEvent]:
         with self._lock:
@@ -376,35 +394,36 @@ class SerialBridge:
         if known is not None and not p.reissue:
             # completed before we saw the reply: the device may since have forgotten it
             self._last_acked = p.target_id
+            p.exec_ms = round(known.duration * 1e3)
             return MoveAck(**{**known.__dict__, "recovered": True})
         flags = (m.MoveFlag.CLAMP if p.clamp else 0) | (m.MoveFlag.REISSUE if p.reissue else 0)
         req = m.MoveReq(p.target_id, p.duration_ms, flags, 0, p.q_urad)
-        recoveries = self.recoveries
         reply: m.MoveReply = self._call(m.MsgType.MOVE, m.REQUESTS[m.MsgType.MOVE].pack(req))
         if p.reissue:
             p.reissue, p.reissued = False, True
             self._log("reissue", target_id=p.target_id)
-        result = m.Result(reply.result)
-        own_duplicate = result == m.Result.DUPLICATE and reply.target_id == p.target_id
+        result = _wire_enum(m.Result, reply.result, "move answer")
+        # DUPLICATE repeats the original acceptance only when our id is the device's last one;
+        # an older id is a plain refusal (nothing ran, and it is not ours to wait for)
+        own_duplicate = result == m.Result.DUPLICATE and reply.last_target == p.target_id
         if own_duplicate:
             result = m.Result.OK  # accepted before our reply was lost: nothing ran twice
         ack = move_ack(p.target_id, result, m.Adjust(reply.adjust), reply.q, reply.duration_ms)
         if ack.accepted:
             self._last_acked = p.target_id
+            p.exec_ms = reply.duration_ms
         return MoveAck(
             **{
                 **ack.__dict__,
-                "retries": self.link.last_retries + self.recoveries - recoveries,
+                "retries": self.link.last_retries,
                 "reissued": p.reissued,
                 "recovered": own_duplicate,
             }
         )
 
     def wait_done(self, target_id: int, timeout: float | None = None) -> MoveDone:
-        with self._lock:
-            p = self._pending
-            if timeout is None:
-                timeout = 5.0 + (2.0 * p.duration_ms / 1e3 if p else 0.0)
+        if timeout is None:
+            timeout = self._done_timeout()
         deadline = time.monotonic() + timeout
         while True:
             with self._lock:
@@ -419,6 +438,12 @@ class SerialBridge:
                 if time.monotonic() > deadline:
                     raise MoveTimeout(f"target {target_id}: no MOVE_DONE within {timeout:.1f} s")
                 self._with_recovery(self._wait_step)
+
+    def _done_timeout(self) -> float:
+        """Twice the executed (stretched) duration plus 5 s for settling and recoveries."""
+        with self._lock:
+            p = self._pending
+            return 5.0 + (2.0 * max(p.duration_ms, p.exec_ms) / 1e3 if p else 0.0)
 
     def _wait_step(self) -> None:
         p = self._pending
@@ -438,28 +463,29 @@ class SerialBridge:
         return self._call(m.MsgType.STATUS)
 
     def status(self) -> BridgeStatus:
-        st = self._with_recovery(self._status_raw)
-        self._q_measured = m.from_urad(st.q)
-        counters = {
-            "device_rx_frames": st.rx_frames,
-            "device_rx_errors": st.rx_errors,
-            "device_tx_frames": st.tx_frames,
-            "device_cache_hits": st.cache_hits,
-            **{f"host_{k}": v for k, v in self.link.decoder.counters.as_dict().items()},
-            **{f"link_{k}": v for k, v in self.link.counters.__dict__.items()},
-            "recoveries": self.recoveries,
-        }
-        return BridgeStatus(
-            m.State(st.state),
-            m.Fault(st.faults),
-            st.boot_id,
-            st.last_target,
-            st.done_target,
-            m.DoneResult(st.done_result),
-            self._q_measured,
-            st.device_time_us / 1e6,
-            counters,
-        )
+        with self._lock:  # the heartbeat thread updates the same counters
+            st = self._with_recovery(self._status_raw)
+            self._q_measured = m.from_urad(st.q)
+            counters = {
+                "device_rx_frames": st.rx_frames,
+                "device_rx_errors": st.rx_errors,
+                "device_tx_frames": st.tx_frames,
+                "device_cache_hits": st.cache_hits,
+                **{f"host_{k}": v for k, v in self.link.decoder.counters.as_dict().items()},
+                **{f"link_{k}": v for k, v in self.link.counters.__dict__.items()},
+                "recoveries": self.recoveries,
+            }
+            return BridgeStatus(
+                _wire_enum(m.State, st.state, "state"),
+                m.Fault(st.faults),
+                st.boot_id,
+                st.last_target,
+                st.done_target,
+                _wire_enum(m.DoneResult, st.done_result, "move result"),
+                self._q_measured,
+                st.device_time_us / 1e6,
+                counters,
+            )
 
     def measured_joints(self) -> np.ndarray:
         return self.status().q_measured
@@ -479,4 +505,3 @@ class SerialBridge:
 
     def clear_fault(self) -> None:
         self._simple(m.MsgType.CLEAR_FAULT)
-        self.heartbeat_error = None

@@ -92,6 +92,9 @@ class SerialTransport:
             raise LinkLost(f"{self.port}: write failed ({exc}): device unplugged?") from exc
 
     def close(self) -> None:
+        # forget the number too: the OS hands it to the next open file, which a late write on
+        # this transport (a failed reconnect leaves it in place) must not reach
+        self._fd = -1
         with contextlib.suppress(serial.SerialException, OSError):
             self._serial.close()
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,7 +90,9 @@ def build_cell_table(
     """
     hover_t, touch_t = cell_targets(centres, tip_radius, hover_height, press_depth)
     key = table_key(solver, hover_t, touch_t)
-    table = _memory.get(key) or (_load(cache_dir, key) if cache_dir else None)
+    table = _memory.get(key)
+    if table is None and cache_dir is not None:
+        table = _load(cache_dir, key, len(hover_t), solver.kin.n_joints)
     if table is None:
         table = _solve(solver, hover_t, touch_t, key, max_error_mm, labels)
         if cache_dir is not None:
@@ -136,24 +139,29 @@ def _path(cache_dir: Path, key: str) -> Path:
     return Path(cache_dir) / f"cell_table_{key[:24]}.npz"
 
 
-def _load(cache_dir: Path, key: str) -> CellTable | None:
+def _load(cache_dir: Path, key: str, n_cells: int, n_joints: int) -> CellTable | None:
     path = _path(cache_dir, key)
     if not path.exists():
         return None
+    shapes = {
+        "hover": (n_cells, n_joints),
+        "touch": (n_cells, n_joints),
+        "hover_targets": (n_cells, 3),
+        "touch_targets": (n_cells, 3),
+        "error_mm": (n_cells, 2),
+    }
     try:
         with np.load(path, allow_pickle=False) as data:
             if str(data["key"]) != key:
                 return None
-            return CellTable(
-                data["hover"],
-                data["touch"],
-                data["hover_targets"],
-                data["touch_targets"],
-                data["error_mm"],
-                key,
-            )
-    except (OSError, KeyError, ValueError):
+            arrays = {name: data[name] for name in shapes}
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
         return None  # a damaged cache file is rebuilt, never trusted
+    for name, shape in shapes.items():
+        a = arrays[name]
+        if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
+            return None
+    return CellTable(**arrays, key=key)
 
 
 def _save(cache_dir: Path, table: CellTable) -> None:

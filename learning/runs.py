@@ -89,13 +89,20 @@ def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
 def read_npz(path: Path) -> dict[str, np.ndarray]:
     """All arrays of an NPZ file, never unpickling; a damaged file is one RunFolderError."""
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            return {k: npz[k] for k in npz.files}
+        npz = np.load(path, allow_pickle=False)
+        if not isinstance(npz, np.lib.npyio.NpzFile):  # a bare .npy file
+            raise ValueError("a single array, not an archive of arrays")
+        with npz:
+            arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
         raise RunFolderError(f"{path}: no such file") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise RunFolderError(f"{path}: not a valid NPZ file ({message})") from None
+    foreign = sorted(k for k, v in arrays.items() if not isinstance(v, np.ndarray))
+    if foreign:  # np.load hands back members that are not .npy files as raw bytes
+        raise RunFolderError(f"{path}: not a valid NPZ file (member {foreign[0]!r} is no array)")
+    return arrays
 
 
 def write_episodes(path: Path, records: Iterable[EpisodeRecord]) -> None:

@@ -4,10 +4,9 @@ import os
 
 # MuJoCo picks its OpenGL back end when it is first imported, so this must run before any
 # `import mujoco`. Headless machines get EGL (Mesa's llvmpipe renders on the CPU); a user's
-# own MUJOCO_GL always wins.
+# own MUJOCO_GL always wins (mujoco and dm_control then set PYOPENGL_PLATFORM to match).
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 from gymnasium.envs.registration import register, registry
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import base64
 import html
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,21 +69,32 @@ def board_label(config: dict[str, Any]) -> tuple[str, tuple[int, int]]:
 
 
 def discover(root: Path) -> tuple[list[Run], list[dict[str, str]]]:
-    """Finished runs under root, and the failed ones (folder, error)."""
+    """Finished runs under root, and the failed or unreadable ones (folder, error).
+
+    Runs of one learner with different K are not one sample: the label then carries K.
+    """
     runs: list[Run] = []
+    failed = []
     for summary in sorted(root.rglob(SUMMARY)):
         folder = summary.parent
         if not (folder / CONFIG).is_file():
             continue  # e.g. a sweep's own summary.json
+        name = str(folder.relative_to(root))
         try:
             config = read_json(folder / CONFIG)
-        except RunFolderError:
+            seed = int(config.get("seed", 0))
+            board, order = board_label(config)
+            learner = learner_label(config)
+        except (RunFolderError, TypeError, ValueError, AttributeError) as exc:
+            failed.append({"run": name, "error": f"unreadable run folder: {exc}"})
             continue
-        seed = int(config.get("seed", 0))
-        row = read_run(folder, str(folder.relative_to(root)), seed)
-        board, order = board_label(config)
-        runs.append(Run(folder, learner_label(config), board, order, row))
-    failed = []
+        row = read_run(folder, name, seed)
+        if row.status == "missing":  # stopped by a signal before its K real actions
+            failed.append({"run": name, "error": "interrupted before its last real action"})
+            continue
+        runs.append(Run(folder, learner, board, order, row))
+    if len({r.row.values.get("actions") for r in runs}) > 1:
+        runs = [replace(r, learner=f"{r.learner} K={r.row.values.get('actions')}") for r in runs]
     for error in sorted(root.rglob(ERROR)):
         if not (error.parent / SUMMARY).exists():
             row = read_run(error.parent, "", 0)
@@ -138,27 +149,50 @@ def curves_figure(runs: Sequence[Run], board: str, metric: str) -> Any:
 
 
 def _by_board_figure(runs: Sequence[Run], metric: str, ylabel: str, title: str) -> Any:
-    """Median with IQR whiskers per learner at each board; log scale."""
+    """Median with IQR whiskers per learner at each board; log scale.
+
+    A quartile beyond the runs' real actions (not reached) is drawn at that cap, the median
+    then as an open triangle, so a learner that never got there is seen, not left out.
+    """
     plt = pyplot()
     boards, learners = _boards(runs), _learners(runs)
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(boards) + 3), 4))
     width = 0.8 / max(len(learners), 1)
+    lowest = np.inf
     for k, learner in enumerate(learners):
-        xs, med, lo, hi = [], [], [], []
+        points: dict[bool, list[tuple[float, float, float, float]]] = {True: [], False: []}
         for i, board in enumerate(boards):
             group = [r.row for r in runs if r.board == board and r.learner == learner]
             s = stats(metric_values(group, metric))
-            if s is None or s["median"] is None:
+            if s is None:
                 continue
-            xs.append(i - 0.4 + width * (k + 0.5))
-            med.append(s["median"])
-            lo.append(s["median"] - (s["q1"] if s["q1"] is not None else s["median"]))
-            hi.append((s["q3"] if s["q3"] is not None else s["median"]) - s["median"])
-        if xs:
-            ax.errorbar(xs, med, yerr=[lo, hi], fmt="o", capsize=3, label=learner)
+            cap = max(float(r.values.get("real_actions") or 0) for r in group)
+            q1, med, q3 = (cap if s[q] is None else s[q] for q in ("q1", "median", "q3"))
+            points[s["median"] is not None].append((i - 0.4 + width * (k + 0.5), med, q1, q3))
+        for reached, marker, label in (
+            (True, "o", learner),
+            (False, "^", f"{learner}: median not reached (drawn at the cap)"),
+        ):
+            if points[reached]:
+                x, med, q1, q3 = np.array(points[reached]).T
+                lowest = min(lowest, q1.min())
+                ax.errorbar(
+                    x,
+                    med,
+                    yerr=[med - q1, q3 - med],
+                    fmt=marker,
+                    color=f"C{k}",
+                    mfc=f"C{k}" if reached else "none",
+                    capsize=3,
+                    label=label,
+                )
     ax.set_xticks(range(len(boards)), boards, rotation=15, fontsize=8)
     ax.set_xlim(-0.5, len(boards) - 0.5)
-    ax.set_yscale("log")
+    if lowest > 0:
+        ax.set_yscale("log")
+    else:  # optimal from the first real action on: 0 has no place on a log axis
+        ax.set_yscale("symlog", linthresh=1)
+        ax.set_ylim(bottom=0)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     if learners:

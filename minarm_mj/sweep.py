@@ -2,11 +2,11 @@
 
 A worker runs the train command in-process through the CLI entry point, so the sweep never
 duplicates training and follows whatever `minarm train` does. A run folder is finished when
-it holds summary.json (train writes it last), failed when it holds error.json (and
-train.log), unfinished otherwise (a killed sweep); resume skips the finished ones and runs
-the rest afresh. On a Ray cluster a worker may sit on another machine: it trains into its
-own temporary folder and ships the files back, and the driver writes them, so no shared
-file system is needed.
+it holds summary.json (train writes it last) not marked interrupted, failed when it holds
+error.json (and train.log), unfinished otherwise (a killed sweep); resume skips the finished
+ones and runs the rest afresh. On a Ray cluster a worker may sit on another machine: it
+trains into its own temporary folder and ships the files back, and the driver writes them,
+so no shared file system is needed.
 
 Failures never stop the sweep: a run whose train fails, or whose worker process dies (tried
 twice), is recorded with its one-line error and the rest go on.
@@ -18,12 +18,14 @@ import io
 import json
 import multiprocessing as mp
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
 import traceback
-from collections.abc import Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass, field
@@ -31,12 +33,14 @@ from pathlib import Path
 from typing import Any
 
 from learning.runs import SUMMARY, write_atomic, write_json
-from minarm_mj.results import ERROR, LOG, aggregate_sweep
+from minarm_mj.results import ERROR, LOG, aggregate_sweep, finished
 from minarm_mj.sweep_config import RunJob, SweepPlan
 
 PLAN = "sweep.json"
 TMP_PREFIX = ".tmp-"
 POOL_ATTEMPTS = 2  # a run whose worker process died is tried once more
+STOPPING = threading.Event()  # set in a worker by Ctrl-C
+STOPPED = {128 + signal.SIGINT: "SIGINT", 128 + signal.SIGTERM: "SIGTERM"}  # train's exit codes
 
 
 @dataclass(frozen=True)
@@ -81,11 +85,17 @@ def _train(job: RunJob, folder: Path) -> tuple[bool, str | None]:
             rc = 1
             error = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     text = log.getvalue()
+    ok = rc == 0 and (folder / SUMMARY).is_file()
+    if not ok:  # first, before anything else can stop this process
+        (folder / SUMMARY).unlink(missing_ok=True)
     folder.mkdir(parents=True, exist_ok=True)
     write_atomic(folder / LOG, text.encode())
-    if rc == 0 and (folder / SUMMARY).is_file():
+    if ok:
         return True, None
-    (folder / SUMMARY).unlink(missing_ok=True)
+    if rc == 128 + signal.SIGINT:  # train caught the Ctrl-C that this worker's handler missed
+        STOPPING.set()
+    if error is None and rc in STOPPED:
+        error = f"stopped by {STOPPED[rc]}; a resumed sweep runs it again"
     if error is None:
         lines = [line.strip() for line in text.splitlines() if line.strip()]
         error = lines[-1].removeprefix("minarm train: error: ") if lines else f"exit code {rc}"
@@ -103,6 +113,8 @@ def execute(job: RunJob) -> RunOutcome:
     train writes summary.json last, so a folder without it is unfinished whatever else it
     holds; a stale one (failed or killed earlier) is cleared first.
     """
+    if STOPPING.is_set():  # left as it is: the sweep was interrupted
+        return RunOutcome(job.run_dir, False, "not started: the sweep was interrupted", 0.0)
     folder = Path(job.run_dir)
     t0 = time.perf_counter()
     if folder.exists():
@@ -146,29 +158,67 @@ def _failed_outcome(job: RunJob, error: str) -> RunOutcome:
     return RunOutcome(job.run_dir, False, error, 0.0)
 
 
-def run_local(jobs: list[RunJob], workers: int) -> Iterator[RunOutcome]:
-    """A spawn process pool (never fork: a worker may hold an EGL context or MuJoCo)."""
-    attempts = dict.fromkeys((j.run_dir for j in jobs), 0)
-    todo = list(jobs)
+def _worker_init() -> None:
+    """Ctrl-C reaches the whole process group: a run in hand stops (train's own handler; the
+    sweep reruns it), and no later job starts in this worker, the one the pool had already
+    queued included, while the driver shuts the pool down."""
+    signal.signal(signal.SIGINT, lambda _signum, _frame: STOPPING.set())
+
+
+def run_local(
+    jobs: list[RunJob], workers: int, worker: Callable[[RunJob], RunOutcome] = execute
+) -> Iterator[RunOutcome]:
+    """A spawn process pool (never fork: a worker may hold an EGL context or MuJoCo).
+
+    A worker that dies breaks the whole pool and fails every run still in it, most of them
+    blameless; those are run again, each in a process of its own, where a death is its own.
+    """
     context = mp.get_context("spawn")
-    while todo:
-        retry: list[RunJob] = []
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=context) as pool:
-            futures = {pool.submit(execute, job): job for job in todo}
-            pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    job = futures[future]
-                    try:
-                        yield future.result()
-                    except BrokenProcessPool:
-                        attempts[job.run_dir] += 1
-                        if attempts[job.run_dir] < POOL_ATTEMPTS:
-                            retry.append(job)
-                        else:
-                            yield _failed_outcome(job, "the worker process died (tried twice)")
-        todo = retry
+    suspects: list[RunJob] = []
+    pool = _pool(min(workers, len(jobs)), context)
+    try:
+        futures = {pool.submit(worker, job): job for job in jobs}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                try:
+                    yield future.result()
+                except BrokenProcessPool:
+                    suspects.append(futures[future])
+    finally:  # an interrupted sweep must not run the queued jobs first
+        pool.shutdown(wait=True, cancel_futures=True)
+    yield from _run_alone(suspects, workers, context, worker)
+
+
+def _pool(workers: int, context: Any) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init)
+
+
+def _run_alone(
+    jobs: list[RunJob], workers: int, context: Any, worker: Callable[[RunJob], RunOutcome]
+) -> Iterator[RunOutcome]:
+    """Each job in a one-process pool of its own, `workers` at a time; a death there is the
+    job's second (it was in the broken pool), and it is recorded as failed."""
+    queue = list(jobs)
+    running: dict[Future[RunOutcome], tuple[ProcessPoolExecutor, RunJob]] = {}
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                job = queue.pop(0)
+                pool = _pool(1, context)
+                running[pool.submit(worker, job)] = (pool, job)
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                pool, job = running.pop(future)
+                pool.shutdown(wait=True)
+                try:
+                    yield future.result()
+                except BrokenProcessPool:
+                    yield _failed_outcome(job, "the worker process died (tried twice)")
+    finally:
+        for pool, _ in running.values():
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_ray(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[RunOutcome]:
@@ -228,7 +278,7 @@ def prepare(plan: SweepPlan, out: Path, resume: bool) -> tuple[list[RunJob], int
     _clear_stale(out)
     todo, skipped = [], 0
     for job in plan.jobs(out):
-        if (Path(job.run_dir) / SUMMARY).is_file():
+        if finished(Path(job.run_dir)):
             skipped += 1
         else:
             todo.append(job)

@@ -56,6 +56,22 @@ TOP_KEYS = {
 AGENT_KEYS = {"name", "params", "grid"}
 BOARD_KEYS = {"spec", "start", "rows", "cols", "black", "random_starts"}
 MAX_SEEDS = 100_000
+SET_BY_SWEEP = (  # train options that the grid and the seed set
+    "--agent",
+    "--backend",
+    "--board",
+    "--start",
+    "--random-starts",
+    "--rows",
+    "--cols",
+    "--param",
+    "--actions",
+    "--seed",
+    "--out",
+    "--resume",
+    "--checkpoint-every",
+    "--no-plots",
+)
 
 Scalar = bool | int | float | str
 
@@ -162,7 +178,7 @@ def parse_plan(data: dict[str, Any]) -> SweepPlan:
     backends = [
         _backend(v, f"backend{i}") for i, v in _axis(data.get("backend", "logic"), "backend")
     ]
-    train_args = _strings(data.get("train_args", []), "train_args")
+    train_args = _train_args(data.get("train_args", []), "train_args")
     plots = data.get("plots", False)
     if not isinstance(plots, bool):
         raise SweepConfigError("plots: expected true or false")
@@ -233,11 +249,16 @@ def _seeds(value: Any) -> tuple[int, ...]:
     return tuple(range(n))
 
 
-def _strings(value: Any, key: str) -> tuple[str, ...]:
+def _train_args(value: Any, key: str) -> tuple[str, ...]:
+    """Extra train options; not those the grid sets, which would win over the cell's own
+    (train's argparse takes the last of a repeated option, and abbreviations)."""
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
         raise SweepConfigError(f"{key}: expected a list of strings")
-    if "--out" in value or "--seed" in value:
-        raise SweepConfigError(f"{key}: --out and --seed are set by the sweep")
+    for arg in value:
+        name = arg.split("=", 1)[0]
+        taken = [o for o in SET_BY_SWEEP if len(name) > 2 and o.startswith(name)]
+        if taken:
+            raise SweepConfigError(f"{key}: {arg!r}: {taken[0]} is set by the sweep")
     return tuple(value)
 
 

@@ -17,7 +17,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +29,7 @@ from learning.board import State
 from learning.metrics import episode_metrics
 from minarm_mj.arm_env import ArmEnv
 from minarm_mj.overlay import draw_text_block
-from minarm_mj.render import save_png
+from minarm_mj.render import make_renderer, save_png
 from minarm_mj.scene import CAMERA
 from minarm_mj.simulator import CellMove
 
@@ -98,10 +98,28 @@ def make_video_renderer(env: ArmEnv, settings: VideoSettings) -> mujoco.Renderer
     # offsamples / shadowsize are read when the GL context is created
     model.vis.quality.offsamples = 4 if high else 0
     model.vis.quality.shadowsize = 2048 if high else 0
-    renderer = mujoco.Renderer(model, height=settings.height, width=settings.width)
+    renderer = make_renderer(env.scene, settings.width, settings.height)
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = high
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
     return renderer
+
+
+def open_writer(path: Path, settings: VideoSettings) -> Generator[None, np.ndarray, None]:
+    """A started ffmpeg pipe taking RGB frames: libx264, yuv420p (what every player decodes),
+    crf and preset from `settings`; `send` frames, then `close`."""
+    writer = imageio_ffmpeg.write_frames(
+        str(path),
+        (settings.width, settings.height),
+        fps=settings.fps,
+        codec="libx264",
+        pix_fmt_in="rgb24",
+        pix_fmt_out="yuv420p",
+        quality=None,
+        macro_block_size=2,
+        output_params=["-crf", str(settings.crf), "-preset", settings.preset],
+        ffmpeg_log_level="error",
+    )
+    writer.send(None)
+    return writer
 
 
 class _Recorder:
@@ -118,19 +136,7 @@ class _Recorder:
         self.last: np.ndarray | None = None
         self.scale = max(1, round(settings.height / 300))
         self.renderer = make_video_renderer(env, settings)
-        self.writer = imageio_ffmpeg.write_frames(
-            str(path),
-            (settings.width, settings.height),
-            fps=settings.fps,
-            codec="libx264",
-            pix_fmt_in="rgb24",
-            pix_fmt_out="yuv420p",
-            quality=None,
-            macro_block_size=2,
-            output_params=["-crf", str(settings.crf), "-preset", settings.preset],
-            ffmpeg_log_level="error",
-        )
-        self.writer.send(None)
+        self.writer = open_writer(path, settings)
 
     def frame(self) -> np.ndarray:
         self.renderer.update_scene(self.env.scene.data, camera=self.settings.camera)
@@ -201,9 +207,10 @@ def render_clips(
     os.close(fd)
     tmp = Path(tmp_name)
     wall0 = time.perf_counter()
-    recorder = _Recorder(env, settings, tmp)
     all_moves: list[list[CellMove]] = []
+    recorder: _Recorder | None = None
     try:
+        recorder = _Recorder(env, settings, tmp)
         env.on_tick = recorder.tick
         for clip in clips:
             all_moves.append(_play(env, clip, recorder))
@@ -212,7 +219,8 @@ def render_clips(
         png = save_png(recorder.last, out.with_suffix(".png"))
         os.replace(tmp, out)
     except BaseException:
-        recorder.close()
+        if recorder is not None:
+            recorder.close()
         tmp.unlink(missing_ok=True)
         raise
     finally:

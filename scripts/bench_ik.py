@@ -25,7 +25,8 @@ from ik.cell_table import HOVER_HEIGHT, build_cell_table, clear_memory_cache
 from ik.crosscheck import run_interleaved, summarize
 from ik.mink_solver import MinkSolver
 from ik.mmc import MMCSolver
-from minarm_mj.scene import BoardLayout, build_scene, write_atomic
+from learning.runs import write_atomic
+from minarm_mj.scene import BoardLayout, build_scene
 
 BOARDS = {"4x2@40mm": BoardLayout(4, 2, 0.04), "6x6@30mm": BoardLayout(6, 6, 0.03)}
 TABLE_BOARD = BoardLayout(8, 8, 0.02)

@@ -25,8 +25,11 @@ from typing import Any
 import numpy as np
 
 from learning.aco import aco_solve
+from learning.agents import AGENTS, make_agent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, State, valid_start_states
+from learning.environment import LogicBoard
 from learning.exact import describe, optimal_order
+from learning.training import Trainer
 from learning.value_iteration import value_iteration
 
 
@@ -120,13 +123,7 @@ def return_vs_length_4x2() -> dict[str, Any]:
     }
 
 
-def bench_learners(quick: bool) -> dict[str, Any] | str:
-    try:
-        from learning.agents import AGENTS, make_agent
-        from learning.environment import LogicBoard
-        from learning.training import Trainer
-    except ImportError as exc:  # the learners live in another room; report, do not fail
-        return f"learners not available: {exc}"
+def bench_learners(quick: bool) -> dict[str, Any]:
     rows: dict[str, Any] = {}
     a = Board.from_spec(CONFIG_A_SPEC)
     a_start = a.reset(a.index(*CONFIG_A_START))
@@ -184,15 +181,11 @@ def print_table(report: dict[str, Any]) -> None:
     rl = report["return_vs_length_4x2"]
     share = rl["return_optimal_path_not_length_optimal"]
     line(f"4x2 return-optimal path not length-optimal: {share:.1%}")
-    learners = report["learners"]
-    if isinstance(learners, str):
-        line(learners)
-    else:
-        for key, row in learners.items():
-            line(
-                f"{key:22s} {row['compute_us_per_action']:9.1f} us/action  "
-                f"{row['real_actions_per_s']:10.0f} actions/s"
-            )
+    for key, row in report["learners"].items():
+        line(
+            f"{key:22s} {row['compute_us_per_action']:9.1f} us/action  "
+            f"{row['real_actions_per_s']:10.0f} actions/s"
+        )
 
 
 if __name__ == "__main__":

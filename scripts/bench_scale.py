@@ -191,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args(argv)
     from learning.agents import AGENTS
+    from learning.runs import write_atomic
 
     cap = args.cap or (20_000 if args.quick else 1_000_000)
     budget = args.budget or (10.0 if args.quick else 120.0)
@@ -213,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             if i % 10 == 0 or i == len(jobs):
                 print(f"{i}/{len(jobs)} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if args.out:  # the raw runs first: a long run must not be lost to a summary mistake
-        args.out.write_text(json.dumps({"runs": results}) + "\n")
+        write_atomic(args.out, (json.dumps({"runs": results}) + "\n").encode())
     report = {
         "cap_real_actions": cap,
         "budget_s_per_run": budget,
@@ -229,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     text = json.dumps(report)
     if args.out:
-        args.out.write_text(text + "\n")
+        write_atomic(args.out, (text + "\n").encode())
     print(text)
     print(
         f"{'board':6s} {'blk':>3s} {'agent':13s} {'reached':>8s} {'median':>8s} "

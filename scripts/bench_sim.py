@@ -30,13 +30,12 @@ from typing import Any
 import minarm_mj  # noqa: F401  (chooses MUJOCO_GL before mujoco is imported)
 
 # isort: on
-import imageio_ffmpeg
 import mujoco
 import numpy as np
 
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board
 from minarm_mj.arm_env import ArmEnv
-from minarm_mj.video import Clip, VideoSettings, make_video_renderer, render_clips
+from minarm_mj.video import Clip, VideoSettings, make_video_renderer, open_writer, render_clips
 
 
 def bench_moves(env: ArmEnv, runs: int, moves: int) -> dict[str, Any]:
@@ -106,17 +105,7 @@ def bench_encode(env: ArmEnv, frames: int) -> float:
         images.append(renderer.render().copy())
     renderer.close()
     with tempfile.TemporaryDirectory() as tmp:
-        writer = imageio_ffmpeg.write_frames(
-            os.path.join(tmp, "e.mp4"),
-            (1280, 720),
-            fps=30,
-            codec="libx264",
-            quality=None,
-            macro_block_size=2,
-            output_params=["-crf", "23", "-preset", "veryfast"],
-            ffmpeg_log_level="error",
-        )
-        writer.send(None)
+        writer = open_writer(Path(tmp) / "e.mp4", settings)
         t0 = time.perf_counter()
         for i in range(frames):
             writer.send(images[i % len(images)])

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from learning.aco import aco_solve
 from learning.agents import AGENTS, make_agent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, State
 from learning.environment import LogicBoard
@@ -155,12 +156,8 @@ def sarsa_speed(actions: int = 100_000) -> float:
     return actions / (time.perf_counter() - t0)
 
 
-def aco_line(seeds: int) -> dict[str, Any] | None:
+def aco_line(seeds: int) -> dict[str, Any]:
     """l_t of ACS's solution on config A (Euclidean objective), the paper's dotted line."""
-    try:
-        from learning.aco import aco_solve
-    except ImportError:
-        return None
     values, times = [], []
     for seed in range(seeds):
         t0 = time.perf_counter()
@@ -208,7 +205,7 @@ def summarise_a(results: list[dict[str, Any]], actions: int) -> dict[str, Any]:
     return table
 
 
-def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict | None) -> list[str]:
+def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict) -> list[str]:
     from learning.plots import indexes_figure, pyplot, q_figure, save_figure
 
     plt = pyplot()
@@ -234,7 +231,7 @@ def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict | 
                 warnings.simplefilter("ignore", RuntimeWarning)
                 curve = np.nanmean([r[key] for r in results if r["agent"] == name], axis=0)
             ax.plot(grid, curve, style, label=f"{name} (mean mu_20 over seeds)")
-        if key == "mu20_l_t" and aco is not None:
+        if key == "mu20_l_t":
             ax.axhline(aco["l_t_median"], ls=":", color="k", label="ACO")
         ax.set_xlabel("real actions")
         ax.set_ylabel(label)

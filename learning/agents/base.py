@@ -43,6 +43,8 @@ class Agent(ABC):
                 f"{self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
                 f"known: {', '.join(sorted(self.defaults)) or 'none'}"
             )
+        for key, value in params.items():
+            check_param(self.name, key, value, self.defaults[key])
         self.board = board
         self.seed = int(seed)
         self.params: dict[str, Any] = {**self.defaults, **params}
@@ -85,6 +87,22 @@ class Agent(ABC):
         return None
 
 
+def check_param(agent: str, key: str, value: Any, default: Any) -> None:
+    """A hyper-parameter (from the command line or a run folder's config) of its default's
+    type; every numeric one of these learners is a finite number >= 0."""
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"{agent}: parameter {key} must be text, got {value!r}")
+        return
+    integer = isinstance(default, int)
+    kinds = (int,) if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kinds):
+        kind = "an integer" if integer else "a number"
+        raise ValueError(f"{agent}: parameter {key} must be {kind}, got {value!r}")
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{agent}: parameter {key} must be finite and >= 0, got {value!r}")
+
+
 def rng_to_array(rng: random.Random) -> np.ndarray:
     """Mersenne Twister state as uint64 (625 words + version): no pickle needed."""
     version, internal, gauss = rng.getstate()
@@ -120,6 +138,34 @@ def require_array(
     if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
         raise AgentStateError(f"agent array {key!r} holds non-finite values")
     return a
+
+
+def require_transitions(
+    arrays: Mapping[str, np.ndarray], pair_key: str, n_states: int, n_actions: int
+) -> list[tuple[int, int, float, int, bool]]:
+    """A stored model of real transitions as (s, a, r, s*, done) rows: `pair_key` holds
+    (s, a), `model_reward`, `model_next` and `model_done` the rest; indexes checked."""
+    pairs = require_array(arrays, pair_key, "i", (None, 2))
+    n = len(pairs)
+    reward = require_array(arrays, "model_reward", "f", (n,))
+    nxt = require_array(arrays, "model_next", "i", (n,))
+    done = require_array(arrays, "model_done", "b", (n,))
+    if n and not (
+        0 <= pairs[:, 0].min() <= pairs[:, 0].max() < n_states
+        and 0 <= pairs[:, 1].min() <= pairs[:, 1].max() < n_actions
+        and 0 <= nxt.min() <= nxt.max() < n_states
+    ):
+        raise AgentStateError("the stored transition model holds states or actions off the board")
+    return list(
+        zip(
+            pairs[:, 0].tolist(),
+            pairs[:, 1].tolist(),
+            reward.tolist(),
+            nxt.tolist(),
+            done.tolist(),
+            strict=True,
+        )
+    )
 
 
 class QTable:

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from learning.agents.base import require_array
+from learning.agents.base import require_transitions
 from learning.agents.q_learning import QLearningAgent
 from learning.agents.tabular import TABULAR_DEFAULTS
 from learning.board import State
@@ -56,13 +56,6 @@ class DynaQAgent(QLearningAgent):
 
     def load_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         super().load_arrays(arrays)
-        pairs = require_array(arrays, "model_pairs", "i", (None, 2))
-        n = len(pairs)
-        reward = require_array(arrays, "model_reward", "f", (n,))
-        nxt = require_array(arrays, "model_next", "i", (n,))
-        done = require_array(arrays, "model_done", "b", (n,))
-        self.pairs = [(int(s), int(a)) for s, a in pairs]
-        self.model = {
-            k: (float(r), int(x), bool(d))
-            for k, r, x, d in zip(self.pairs, reward, nxt, done, strict=True)
-        }
+        rows = require_transitions(arrays, "model_pairs", self.board.n_states, self.q.n_actions)
+        self.pairs = [(s, a) for s, a, *_ in rows]
+        self.model = {(s, a): (r, y, d) for s, a, r, y, d in rows}

@@ -15,11 +15,23 @@ over 2**n_cells colourings needs hundreds.
 Planning is exact on the learned model over the subsets of the current board: the step
 cost to each black cell is the shortest-path closure (Floyd-Warshall) over hops through
 cells that are white now, since an optimistic white cost can make a white cell a cheap
-transit node; Held-Karp (`learning.exact.held_karp`) then orders the black cells. The
-plan's every state is cached with its action and the cost keys its remainder uses. Learned
-costs only rise from the optimistic start, and a rise cannot make a plan that does not use
-the risen key worse than the others, so only plans using it are dropped; anything else
-that changes the model drops them all. `version` grows whenever cached plans are dropped.
+transit node; Held-Karp (`learning.exact.held_karp`) then orders the black cells. A plan is
+cached only for the state it was made from, with the cost keys it uses: its later states
+have more white cells (more transit candidates), so a plan made there can differ, and
+caching it under them would make the greedy action depend on which state was planned
+first. Planned per state, the greedy action is a function of the model and the state
+alone: scoring greedy paths never changes what the learner does next, and the model's
+arrays restore it exactly. Learned costs only rise from the optimistic start, and a rise
+cannot make a plan that does not use the risen key worse than the others, so only plans
+using it are dropped; anything else that changes the model drops them all. `version`
+grows whenever cached plans are dropped.
+
+Exploration: optimism alone tries an untried kind of step only where the current
+episode's plan can use it, so a kind that pays only from other start states stays unknown
+(random starts: protocol b). When the plan from the current state tries nothing new, the
+learner spends the real action on a step of an untried kind available there instead. Each
+such step teaches one key, so this costs at most one real action per key over the whole
+run; the greedy policy (what is scored) is never affected.
 """
 
 from __future__ import annotations
@@ -54,6 +66,8 @@ class FactoredAgent(Agent):
         self.cost_count = np.zeros(self.n_keys, dtype=np.int64)
         self.landed = np.zeros((n, n), dtype=np.int64)  # [target, cell landed on]
         self.recolour = np.zeros((2, 2), dtype=np.int64)  # [colour before, after]; 1 = black
+        # Per pointer cell: the cost key of a step to each cell, landing white / black.
+        self._keys_from = list(zip(disp.tolist(), self.key_black.tolist(), strict=True))
         self._refresh()
 
     # --- the learned model -------------------------------------------------------------
@@ -94,6 +108,7 @@ class FactoredAgent(Agent):
         self.recolour[before, after] += 1
         self.cost_sum[key] += -reward
         self.cost_count[key] += 1
+        self._unknown &= ~(1 << key)
         self._est = self.cost_estimate()
         changed = self.landing(action) != old_landing or self.clears_black() != old_clears
         if changed or self._est[key] < old_cost:  # anything but a rise: replan everything
@@ -106,6 +121,7 @@ class FactoredAgent(Agent):
     def _refresh(self) -> None:
         """Drop every cached plan and rebuild the planning matrices from the model."""
         self._est = self.cost_estimate()
+        self._unknown = sum(1 << k for k in np.flatnonzero(self.cost_count == 0).tolist())
         n = self.board.n_cells
         reach = np.full(n, -1)
         for a in range(n):  # the action that lands on each cell (lowest index first)
@@ -132,7 +148,7 @@ class FactoredAgent(Agent):
         return white, black
 
     def plan(self, state: State) -> list[int]:
-        """Cells to send the pointer to, optimal on the learned model; caches every state."""
+        """Cells to send the pointer to, optimal on the learned model; caches the first."""
         blacks = self.board.black_cells(state.black)
         if len(blacks) > self.max_black_cells:
             raise BoardSpecError(
@@ -184,18 +200,14 @@ class FactoredAgent(Agent):
         return cells
 
     def _cache(self, state: State, cells: list[int]) -> None:
-        """Store every state along the plan with its action and the keys its rest uses."""
-        states, keys = [], []
+        """Store the plan's first action under `state` with every cost key the plan uses."""
+        used = 0
         s = state
         for cell in cells:
             black = s.black >> cell & 1
-            keys.append(int((self.key_black if black else self.key_white)[s.position, cell]))
-            states.append(s)
+            used |= 1 << int((self.key_black if black else self.key_white)[s.position, cell])
             s = State(cell, s.black & ~(1 << cell) if black else s.black)
-        used = 0
-        for s, cell, key in zip(reversed(states), reversed(cells), reversed(keys), strict=True):
-            used |= 1 << key
-            self._plans[s] = (int(self._action_for[cell]), used)
+        self._plans[state] = (int(self._action_for[cells[0]]), used)
 
     def greedy_action(self, state: State) -> int:
         hit = self._plans.get(state)
@@ -205,7 +217,17 @@ class FactoredAgent(Agent):
         return hit[0]
 
     def act(self, state: State, greedy: bool = False) -> int:
-        return self.greedy_action(state)  # optimism explores; no epsilon
+        """The plan's action, unless it tries nothing new and an untried step is at hand."""
+        action = self.greedy_action(state)
+        if greedy or self._plans[state][1] & self._unknown:
+            return action
+        keys = self._keys_from[state.position]
+        for cell, landing_action in enumerate(self._action_for.tolist()):
+            if landing_action < 0 or cell == state.position:  # a stay teaches no plan
+                continue
+            if self._unknown >> keys[state.black >> cell & 1][cell] & 1:
+                return landing_action
+        return action
 
     # --- storage -------------------------------------------------------------------------
 

@@ -2,7 +2,7 @@
 
 Real actions update Q by SARSA(lambda) as in `sarsa_lambda`. Each real transition
 (s, a, r, s*) is also written into the state-to-state model Q_s (eqs. 10-11), kept sparse: a
-dict s -> {a: (s*, r, done)}, at most n_cells * n_bk entries per state. Between two real
+dict s -> {a: (s*, r, done)}, at most one entry per action of a state. Between two real
 actions the virtual agent expands the tree of predicted states reachable from the current
 state through Q_s (the paper's parallel simulated trials, Fig. 6), breadth first up to
 `tree_depth` levels and `tree_nodes` states, then backs values up from the leaves to the
@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from learning.agents.base import require_array
+from learning.agents.base import require_array, require_transitions
 from learning.agents.sarsa_lambda import SarsaLambdaAgent
 from learning.board import State
 
@@ -103,14 +103,9 @@ class PredictiveAgent(SarsaLambdaAgent):
 
     def load_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         super().load_arrays(arrays)
-        sa = require_array(arrays, "model_sa", "i", (None, 2))
-        n = len(sa)
-        nxt = require_array(arrays, "model_next", "i", (n,))
-        reward = require_array(arrays, "model_reward", "f", (n,))
-        done = require_array(arrays, "model_done", "b", (n,))
         self.model = {}
-        for (s, a), y, r, d in zip(
-            sa.tolist(), nxt.tolist(), reward.tolist(), done.tolist(), strict=True
+        for s, a, r, y, d in require_transitions(
+            arrays, "model_sa", self.board.n_states, self.q.n_actions
         ):
             self.model.setdefault(s, {})[a] = (y, r, d)
         self.virtual_steps = int(require_array(arrays, "virtual_steps", "i", ()))

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from learning.agents.base import require_array
+from learning.agents.base import AgentStateError, require_array
 from learning.agents.sarsa import SarsaAgent
 from learning.agents.tabular import TABULAR_DEFAULTS
 from learning.board import State
@@ -71,4 +71,9 @@ class SarsaLambdaAgent(SarsaAgent):
         super().load_arrays(arrays)
         pairs = require_array(arrays, "trace_pairs", "i", (None, 2))
         values = require_array(arrays, "trace_values", "f", (len(pairs),))
+        if len(pairs) and not (
+            0 <= pairs[:, 0].min() <= pairs[:, 0].max() < self.board.n_states
+            and 0 <= pairs[:, 1].min() <= pairs[:, 1].max() < self.q.n_actions
+        ):
+            raise AgentStateError("the stored eligibility trace holds pairs off the board")
         self.trace = {(int(s), int(a)): float(e) for (s, a), e in zip(pairs, values, strict=True)}

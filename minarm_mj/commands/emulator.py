@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 from types import FrameType
@@ -67,8 +68,16 @@ def model_arm_config() -> ArmConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.baud <= 0 or (args.latency_ms is not None and args.latency_ms < 0):
-        raise UsageError("--baud must be positive and --latency-ms non-negative")
+    if args.baud <= 0:
+        raise UsageError(f"--baud must be positive, got {args.baud}")
+    for option, value, least in (
+        ("--latency-ms", args.latency_ms, 0.0),
+        ("--watchdog-ms", args.watchdog_ms, 1.0),
+        ("--lag-ms", args.lag_ms, 0.0),
+        ("--noise-urad", args.noise_urad, 0.0),
+    ):
+        if value is not None and not (math.isfinite(value) and value >= least):
+            raise UsageError(f"{option} must be a finite number >= {least:g}, got {value}")
     plan = FaultPlan.parse(args.faults)  # FaultSpecError is a ValueError: one-line error
     emu = DeviceEmulator(
         model_arm_config(),

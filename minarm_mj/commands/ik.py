@@ -55,6 +55,8 @@ def read_targets(path: str) -> np.ndarray:
         text = Path(path).read_text()
     except OSError as exc:
         raise UsageError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"cannot read {path}: not a UTF-8 text file") from None
     rows = list(csv.reader(text.splitlines()))
     if not rows or [h.strip().lower() for h in rows[0]] != ["x", "y", "z"]:
         raise UsageError(f"{path}: first line must be the header x,y,z")

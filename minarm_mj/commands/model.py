@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from minarm_mj.board_options import add_board_arguments, layout_from_args
 from minarm_mj.cli import UsageError
@@ -44,6 +45,8 @@ def info(scene: Scene) -> dict[str, object]:
 def run(args: argparse.Namespace) -> int:
     if not (args.info or args.export):
         raise UsageError("give --info and/or --export PATH")
+    if args.export and Path(args.export).is_dir():
+        raise UsageError(f"--export needs a file name, {args.export} is a folder")
     scene = build_scene(layout_from_args(args))
     if args.export:
         path = scene.export(args.export)

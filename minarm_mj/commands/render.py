@@ -16,7 +16,15 @@ from pathlib import Path
 from typing import Any
 
 from learning.board import Board, State
-from learning.runs import CONFIG, EPISODES, SUMMARY, load_agent, read_episodes, read_json
+from learning.runs import (
+    CONFIG,
+    EPISODES,
+    SUMMARY,
+    RunFolderError,
+    load_agent,
+    read_episodes,
+    read_json,
+)
 from minarm_mj.cli import UsageError
 from minarm_mj.video import QUALITIES, Clip, VideoSettings
 
@@ -55,7 +63,7 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _clips(args: argparse.Namespace, config: dict[str, Any], board: Board) -> list[Clip]:
+def _clips(args: argparse.Namespace, board: Board, start: State | None) -> list[Clip]:
     tokens = [t.strip().lower() for t in args.episodes.split(",") if t.strip()]
     if not tokens:
         raise UsageError("--episodes is empty")
@@ -77,7 +85,7 @@ def _clips(args: argparse.Namespace, config: dict[str, Any], board: Board) -> li
     clips: list[Clip] = []
     for token in tokens:
         if token == "greedy":
-            clips.append(_greedy(run_dir, config, board, recorded))
+            clips.append(_greedy(run_dir, board, start))
             continue
         recs, table = recorded()
         if token == "all":
@@ -107,12 +115,10 @@ def _clips(args: argparse.Namespace, config: dict[str, Any], board: Board) -> li
     return clips
 
 
-def _greedy(run_dir: Path, config: dict[str, Any], board: Board, recorded: Any) -> Clip:
+def _greedy(run_dir: Path, board: Board, start: State | None) -> Clip:
     agent, _ = load_agent(run_dir)
-    if config.get("start") is not None:
-        start = board.reset(board.index(*config["start"]))
-    else:
-        recs, _ = recorded()
+    if start is None:  # random starts: the start of the last episode
+        recs = read_episodes(run_dir / EPISODES)
         if not recs:
             raise UsageError(f"{run_dir} has no episode to take a start state from")
         start = State(recs[-1].start_position, recs[-1].start_black)
@@ -128,28 +134,40 @@ def _greedy(run_dir: Path, config: dict[str, Any], board: Board, recorded: Any) 
     )
 
 
+def _run_settings(path: Path, config: dict[str, Any]) -> tuple[Board, State | None, dict[str, Any]]:
+    """Board, fixed start and arm settings from a run's config, or a one-line error."""
+    try:
+        board = Board.from_spec(str(config["board"]))
+        start = config.get("start")
+        if start is not None:
+            row, col = start
+            start = board.reset(board.index(int(row), int(col)))
+        v_b = config.get("v_b")
+        arm = {
+            "v_b": None if v_b is None else float(v_b),
+            "move_time": float(config.get("move_time", 1.0)),
+            "control_hz": float(config.get("control_hz", 100.0)),
+        }
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunFolderError(f"{path}: bad board, start or arm settings ({exc})") from None
+    return board, start, arm
+
+
 def run(args: argparse.Namespace) -> int:
     from minarm_mj.arm_env import ArmEnv
     from minarm_mj.video import render_clips
 
     width, height = parse_size(args.size)
     settings = VideoSettings(width, height, args.fps, crf=args.crf, quality=args.quality)
-    config = read_json(args.run_dir / CONFIG)
-    try:
-        board = Board.from_spec(str(config["board"]))
-    except KeyError:
-        raise UsageError(f"{args.run_dir / CONFIG}: no board") from None
-    clips = _clips(args, config, board)
+    if not (args.run_dir / CONFIG).is_file():
+        raise UsageError(f"{args.run_dir}: not a run folder (no {CONFIG})")
+    board, start, arm = _run_settings(args.run_dir / CONFIG, read_json(args.run_dir / CONFIG))
+    clips = _clips(args, board, start)
     name = "greedy" if args.episodes.strip().lower() == "greedy" else "episodes"
     out = args.out if args.out is not None else args.run_dir / f"{name}.mp4"
     if out.suffix.lower() != ".mp4":
         raise UsageError(f"--out must end in .mp4, got {out}")
-    env = ArmEnv(
-        board,
-        config.get("v_b"),
-        move_time=float(config.get("move_time", 1.0)),
-        control_hz=float(config.get("control_hz", 100.0)),
-    )
+    env = ArmEnv(board, arm["v_b"], move_time=arm["move_time"], control_hz=arm["control_hz"])
     result = render_clips(env, clips, out, settings)
     off_target = sum(m.touched != m.commanded for moves in result.moves for m in moves)
     replay_differs = sum(

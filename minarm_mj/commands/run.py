@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 
 from minarm_mj.cli import build_parser
+from minarm_mj.commands.render import parse_size
+from minarm_mj.video import VideoSettings
 
 NAME = "run"
 HELP = "The main job: train on the simulated arm (paper defaults), render the greedy video."
@@ -38,6 +40,7 @@ def _call(argv: list[str]) -> tuple[int, dict]:
 
 
 def run(args: argparse.Namespace) -> int:
+    VideoSettings(*parse_size(args.size))  # a bad --size fails now, not after training
     train = ["train"]
     for option, value in (
         ("--out", args.out),

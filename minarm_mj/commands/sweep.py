@@ -49,14 +49,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     plan = load_plan(args.config)
-    result = run_sweep(
-        plan,
-        args.out,
-        backend=args.backend,
-        workers=args.workers,
-        resume=args.resume,
-        address=args.address,
-    )
+    try:
+        result = run_sweep(
+            plan,
+            args.out,
+            backend=args.backend,
+            workers=args.workers,
+            resume=args.resume,
+            address=args.address,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"minarm sweep: interrupted; go on with: minarm sweep {args.config} "
+            f"--out {args.out} --resume",
+            file=sys.stderr,
+        )
+        return 130
     if args.json:
         print(result_json(result, args.out))
     print(

@@ -166,7 +166,16 @@ def _setup(args: argparse.Namespace) -> tuple[Board, State | None]:
             raise UsageError("random starts need a board of at least 2 cells")
         check = None
         if args.start:
+            if not args.board:
+                raise UsageError(
+                    "--start with --random-starts tracks the greedy path of one configuration: "
+                    "give it as --board SPEC (--rows and --cols colour no cell)"
+                )
             check = board.reset(parse_start(args.start, board))
+            if not check.black:
+                raise BoardSpecError(
+                    f"board {args.board!r} has no black cell besides the start cell"
+                )
         return board, check
     if args.board is None and args.start is None:
         args.board, args.start = CONFIG_A_SPEC, CONFIG_A_TEXT
@@ -190,6 +199,8 @@ def _positive(name: str, value: float) -> float:
 def new_config(args: argparse.Namespace) -> dict[str, Any]:
     """The run's config.json from the command line (defaults filled in)."""
     board, start = _setup(args)
+    if args.seed is not None and args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     agent = make_agent(
         args.agent or DEFAULT_AGENT, board, args.seed or 0, **parse_params(args.param or [])
     )
@@ -307,10 +318,9 @@ def _open(args: argparse.Namespace) -> tuple[Run, LoopState | None]:
         agent = make_agent(config["agent"], board, config["seed"], **config["agent_params"])
         run = Run(folder, config, board, start, agent, env)
         run.q_before = agent.q_matrix()
-        write_json(folder / CONFIG, config)
         if config["backend"] == "mujoco":
             run.moves = _move_log(run, None)
-        return run, None
+        return run, None  # config.json comes after the first checkpoint (see `run`)
     agent = checkpoint.agent
     run = Run(folder, config, board, start, agent, env)
     run.q_before = make_agent(
@@ -413,10 +423,12 @@ def _arm_summary(run: Run) -> dict[str, Any]:
     }
 
 
-def _progress(run: Run, trainer: Trainer, until: int) -> tuple[Callable[[], None], Any]:
-    """A tqdm bar on a terminal (real actions; episodes and mu_20 of n_s, l_t), else nothing."""
+def _progress(run: Run, trainer: Trainer, until: int) -> Callable[[], None]:
+    """A tqdm bar on a terminal (real actions; episodes and mu_20 of n_s, l_t), else nothing.
+
+    Returns the function that closes it."""
     if not sys.stderr.isatty():
-        return (lambda: None), None
+        return lambda: None
     from tqdm import tqdm
 
     bar = tqdm(
@@ -440,7 +452,7 @@ def _progress(run: Run, trainer: Trainer, until: int) -> tuple[Callable[[], None
 
     trainer.on_episode.append(on_episode)
     trainer.on_action.append(lambda _t: bar.update(1))
-    return bar.close, bar
+    return bar.close
 
 
 def _plots(run: Run) -> list[str]:
@@ -490,10 +502,15 @@ def run(args: argparse.Namespace) -> int:
             job.moves.append(t.loop.real_actions, t.loop.episodes, t.loop.ep_steps, arm.last_move)
 
         trainer.on_action.append(log_move)
-    close_bar, _ = _progress(job, trainer, until)
-    t0 = time.perf_counter()
+    close_bar = _progress(job, trainer, until)
     with _stop_on_signals(trainer) as caught:
         try:
+            if loop is None:
+                # A new run can be resumed from its first moment: the checkpoint comes first
+                # and config.json, which marks the folder as holding a run, last.
+                job.checkpoint(trainer.loop)
+                write_json(job.folder / CONFIG, config)
+            t0 = time.perf_counter()
             trainer.run(until)
         finally:
             close_bar()

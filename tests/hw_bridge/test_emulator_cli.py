@@ -8,9 +8,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hw_bridge.messages import DoneResult
 from hw_bridge.serial_bridge import SerialBridge
+from minarm_mj.cli import main
 from minarm_mj.commands.emulator import model_arm_config
 
 
@@ -51,3 +53,23 @@ def test_bad_fault_spec_is_one_line_usage_error() -> None:
     )
     assert out.returncode == 2
     assert out.stderr.startswith("minarm emulator: error: ") and len(out.stderr.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "option",
+    [
+        ["--watchdog-ms", "-5"],
+        ["--watchdog-ms", "nan"],
+        ["--lag-ms", "nan"],
+        ["--noise-urad", "-1"],
+        ["--latency-ms", "nan"],
+        ["--baud", "0"],
+    ],
+)
+def test_bad_timing_option_is_one_line_usage_error(
+    option: list[str], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    code = main(["emulator", "--link", str(tmp_path / "tty"), *option])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith(f"minarm emulator: error: {option[0]}")
+    assert len(err.splitlines()) == 1 and not (tmp_path / "tty").exists()

@@ -12,17 +12,29 @@ import time
 import numpy as np
 import pytest
 
-from hw_bridge.bridge import ArmConfig
+from hw_bridge.bridge import AckStatus, ArmConfig
+from hw_bridge.emulator import DeviceEmulator
 from hw_bridge.errors import (
     IncompatibleFirmware,
     LimitsMismatch,
+    LinkLost,
     LinkTimeout,
     PortBusy,
     PortMissing,
     WrongBaud,
 )
-from hw_bridge.framing import encode_frame
-from hw_bridge.messages import DoneResult, MsgType
+from hw_bridge.framing import PROTOCOL_VERSION, encode_frame
+from hw_bridge.link import Link, LinkTiming
+from hw_bridge.messages import (
+    REPLIES,
+    REQUESTS,
+    SCHEMA_HASH,
+    DoneResult,
+    Fault,
+    HelloReq,
+    MsgType,
+    reply_type,
+)
 from hw_bridge.serial_bridge import SerialBridge
 from hw_bridge.transport import SerialTransport
 from tests.hw_bridge.conftest import assert_exactly_once, collect_events, make_config, poses
@@ -227,3 +239,95 @@ def test_board_estop_button_and_servo_fault_are_events(make_emulator, make_bridg
     assert bridge.move(2, np.zeros(7), 0.05).status == "faulted"
     bridge.clear_fault()
     assert bridge.move(3, np.zeros(7), 0.05).accepted
+
+
+def test_a_new_session_cannot_pass_off_an_old_target_id(make_emulator, make_bridge) -> None:
+    """DUPLICATE of an id older than the device's last is a refusal, not "accepted earlier"."""
+    emu = make_emulator()
+    first = make_bridge(emu)
+    targets = poses(3)
+    run_targets(first, targets)
+    first.close()
+    second = make_bridge(emu, seed=2)
+    for target_id in (1, 2):
+        ack = second.move(target_id, np.zeros(7), 0.05)
+        assert ack.status == AckStatus.DUPLICATE and not ack.accepted
+    assert second.move(4, np.zeros(7), 0.05).accepted
+    assert second.wait_done(4).result == DoneResult.REACHED
+    assert_exactly_once(emu.record, np.vstack([targets, np.zeros(7)]))
+
+
+def test_heartbeat_resumes_once_the_port_is_back(make_emulator, make_bridge) -> None:
+    emu = make_emulator(watchdog_s=1.0)
+    bridge = make_bridge(emu, reconnect_timeout=0.05)
+    emu.vanish(0.3)
+    deadline = time.monotonic() + 2.0
+    while bridge.heartbeat_error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert isinstance(bridge.heartbeat_error, PortMissing)  # it gave up while the port was gone
+    time.sleep(0.35)
+    assert bridge.status().faults == Fault.NONE  # a foreground call reconnects
+    time.sleep(1.5)  # idle past the watchdog: only the heartbeat keeps it fed
+    assert bridge.status().faults == Fault.NONE and bridge.heartbeat_error is None
+
+
+def test_wait_done_allows_for_the_stretched_duration(make_emulator, make_bridge) -> None:
+    base = make_config()
+    slow = ArmConfig(base.joint_names, base.lower, base.upper, np.full(7, 0.5), base.home)
+    bridge = make_bridge(make_emulator(config=slow), config=slow)
+    ack = bridge.move(1, np.full(7, 0.1), 0.001)
+    assert ack.stretched and ack.duration == 0.375
+    assert bridge._done_timeout() == pytest.approx(5.0 + 2 * ack.duration)
+    assert bridge.wait_done(1).result == DoneResult.REACHED
+
+
+class _UnknownState(DeviceEmulator):
+    def _state(self) -> int:  # type: ignore[override]
+        return 9  # a state code the protocol does not define
+
+
+def test_unknown_code_from_the_device_is_incompatible_firmware(tmp_path) -> None:
+    emu = _UnknownState(make_config(), str(tmp_path / "tty")).start()
+    bridge = SerialBridge(emu.port, config=make_config(), heartbeat=None)
+    try:
+        bridge.connect()
+        with pytest.raises(IncompatibleFirmware, match="state 9"):
+            bridge.status()
+    finally:
+        bridge.close()
+        emu.stop()
+
+
+def test_the_devices_own_frames_do_not_feed_its_watchdog(make_emulator) -> None:
+    emu = make_emulator()
+    transport = SerialTransport(emu.port, 1_000_000)
+    link = Link(transport, LinkTiming(1_000_000, 0.001), seed=3)
+    try:
+        hello = REQUESTS[MsgType.HELLO].pack(HelloReq(PROTOCOL_VERSION, SCHEMA_HASH))
+        link.request(MsgType.HELLO, hello)
+        echo = encode_frame(reply_type(MsgType.PING), 0, 0, 0, bytes(9))  # a device frame
+        end = time.monotonic() + 0.8
+        while time.monotonic() < end:
+            transport.write(echo)
+            time.sleep(0.05)
+        st = REPLIES[MsgType.STATUS].unpack(link.request(MsgType.STATUS).payload)
+        assert st.faults & Fault.WATCHDOG
+    finally:
+        transport.close()
+
+
+def test_a_closed_transport_never_writes_to_a_reused_descriptor(make_emulator, tmp_path) -> None:
+    transport = SerialTransport(make_emulator().port, 1_000_000)
+    old_fd = transport._serial.fileno()
+    transport.close()
+    victim = tmp_path / "victim"
+    fd = os.open(victim, os.O_WRONLY | os.O_CREAT)
+    try:
+        assert fd == old_fd  # POSIX: the lowest free number
+        with pytest.raises(LinkLost):
+            transport.write(b"\x00stale\x00")
+        with pytest.raises(LinkLost):
+            transport.read_some(0.0)
+    finally:
+        os.close(fd)
+    assert victim.read_bytes() == b""

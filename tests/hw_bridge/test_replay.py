@@ -253,3 +253,25 @@ def test_a_recorded_episode_replays_its_commanded_cells(tmp_path: Path) -> None:
     assert [board.index(*rc) for rc in doc["cells"]] == commanded
     code, out = _cli("replay", str(folder), "--episode", "7", "--dry-run")
     assert code == 2
+
+
+def test_link_entries_appended_meanwhile_are_not_lost(tmp_path: Path) -> None:
+    """The heartbeat thread appends to the bridge's log while the replay copies it."""
+    from hw_bridge.replay import _Replay
+
+    class GrowingLog(list):
+        def __getitem__(self, index):  # another thread appends right after our slice
+            out = super().__getitem__(index)
+            if isinstance(index, slice) and len(self) < 3:
+                self.append({"event": "recover", "n": len(self)})
+            return out
+
+    run = object.__new__(_Replay)
+    run.bridge = type("B", (), {"log": GrowingLog([{"event": "open", "n": 0}])})()
+    run._link_seen = 0
+    with ReplayLog(tmp_path / "link.jsonl") as log:
+        run.log = log
+        for step in range(4):
+            run.link_events(step)
+    written = [json.loads(line)["n"] for line in (tmp_path / "link.jsonl").read_text().split()]
+    assert written == [0, 1, 2]

@@ -87,3 +87,22 @@ def test_cell_table_names_the_unreachable_cell(kin):
     centres[:, 0] = [0.22, 0.22, 0.5]
     with pytest.raises(UnreachableCellError, match="cell 2 is unreachable"):
         build_cell_table(MMCSolver(kin), centres, tip_radius=TIP_RADIUS)
+
+
+def test_truncated_or_misshapen_cache_file_is_rebuilt(kin, tmp_path):
+    clear_memory_cache()
+    centres = BoardLayout().cell_centres()
+    solver = MMCSolver(kin)
+    table = build_cell_table(solver, centres, tip_radius=TIP_RADIUS, cache_dir=tmp_path)
+    (path,) = tmp_path.glob("cell_table_*.npz")
+    whole = path.read_bytes()
+    path.write_bytes(whole[: len(whole) // 2])  # a zip cut short: BadZipFile
+    clear_memory_cache()
+    rebuilt = build_cell_table(solver, centres, tip_radius=TIP_RADIUS, cache_dir=tmp_path)
+    np.testing.assert_array_equal(rebuilt.touch, table.touch)
+    bad = {name: np.zeros((2, 7)) for name in ("hover", "touch", "hover_targets", "touch_targets")}
+    np.savez(path, **bad, error_mm=np.zeros((2, 2)), key=np.array(table.key))  # right key
+    clear_memory_cache()
+    rebuilt = build_cell_table(solver, centres, tip_radius=TIP_RADIUS, cache_dir=tmp_path)
+    assert rebuilt.hover.shape == (8, 7)
+    np.testing.assert_array_equal(rebuilt.touch, table.touch)

@@ -5,13 +5,13 @@ import random
 import numpy as np
 import pytest
 
-from learning.agents import AGENTS, make_agent
+from learning.agents import AGENTS, AgentStateError, make_agent
 from learning.agents.base import QTable, trace_bound
 from learning.agents.factored import FactoredAgent
 from learning.agents.sarsa_lambda import SarsaLambdaAgent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State
 from learning.environment import LogicBoard
-from learning.training import Trainer, optimal_at
+from learning.training import Trainer, fraction_optimal, optimal_at
 
 BOARD = Board.from_spec(CONFIG_A_SPEC)
 START = BOARD.reset(BOARD.index(*CONFIG_A_START))
@@ -88,6 +88,55 @@ def test_factored_learns_costs_rather_than_assuming_them() -> None:
     assert r == -2.0
 
 
+def test_factored_scoring_greedy_paths_does_not_change_its_training() -> None:
+    """The greedy action is a function of model and state: protocol (b)'s scoring of all
+    1016 start states between real actions must leave the run exactly as it was."""
+    board = Board(4, 2)
+
+    def episodes(score: bool) -> list[tuple[int, int, int, float]]:
+        agent = make_agent("factored", board, 2)
+        records: list = []
+        trainer = Trainer(LogicBoard(board), agent, start=None, seed=2, on_episode=[records.append])
+        for k in range(1, 41):
+            trainer.run(k)
+            if score:
+                fraction_optimal(agent, board, trainer.v_b)
+        return [(r.start_position, r.start_black, r.steps, r.ret) for r in records if r.complete]
+
+    assert episodes(score=True) == episodes(score=False)
+
+
+def test_factored_spends_a_real_action_on_an_untried_step_only_when_its_plan_tries_none() -> None:
+    board = Board(4, 2)
+    agent = make_agent("factored", board, 0)
+    assert isinstance(agent, FactoredAgent)
+    env = LogicBoard(board)
+    rng = random.Random(0)
+    for _ in range(400):  # random steps from random states: every kind of step seen
+        s = env.reset(State(rng.randrange(8), rng.randrange(1, 256)))
+        a = rng.randrange(8)
+        s_next, r, done = env.step(a)
+        agent.observe(s, a, r, s_next, done)
+    arrays = agent.state_arrays()
+    untried = [int(agent.key_white[0, 4]), int(agent.key_white[0, 6])]  # 2 and 3 rows down
+    assert all(arrays["cost_count"][untried] > 0)
+    arrays["cost_count"][untried] = 0
+    arrays["cost_sum"][untried] = 0.0
+    agent.load_arrays(arrays)
+    # The plan uses an untried hop later ((0,0) -> (3,0) white, free on the model), and an
+    # untried step is at hand ((0,1) -> (2,1)): the plan already learns, so no detour.
+    busy = State(1, 0b10000001)
+    assert agent.greedy_action(busy) == 0 and agent.act(busy) == 0
+    lone = State(0, 1 << 1)  # only (0,1) black: the plan steps there and tries nothing new
+    assert agent.act(lone, greedy=True) == agent.greedy_action(lone) == 1
+    for untried_step in (4, 6):  # the untried kinds available here, one real action each
+        assert agent.act(lone) == untried_step
+        env.reset(lone)
+        s_next, r, done = env.step(untried_step)
+        agent.observe(lone, untried_step, r, s_next, done)
+    assert agent.act(lone) == 1  # nothing left to try: back to the plan
+
+
 @pytest.mark.parametrize("name", sorted(AGENTS))
 def test_state_arrays_round_trip_continues_identically(name: str) -> None:
     a = make_agent(name, BOARD, 3)
@@ -156,3 +205,31 @@ def test_q_table_greedy_cache_matches_argmax(kind: str) -> None:
 def test_unknown_parameter_is_refused() -> None:
     with pytest.raises(ValueError, match="unknown parameter"):
         make_agent("sarsa", BOARD, 0, lamda=0.3)
+
+
+@pytest.mark.parametrize(
+    ("name", "pair_key"), [("dyna_q", "model_pairs"), ("predictive", "model_sa")]
+)
+def test_stored_transition_model_off_the_board_is_refused(name: str, pair_key: str) -> None:
+    agent = make_agent(name, BOARD, 0)
+    Trainer(LogicBoard(BOARD), agent, start=START).run(20)
+    for key, bad in (("model_next", BOARD.n_states), (pair_key, -1)):
+        arrays = {k: v.copy() for k, v in agent.state_arrays().items()}
+        arrays[key].flat[0] = bad
+        with pytest.raises(AgentStateError, match="off the board"):
+            make_agent(name, BOARD, 0).load_arrays(arrays)
+
+
+def test_stored_trace_off_the_board_is_refused() -> None:
+    agent = make_agent("sarsa_lambda", BOARD, 0)
+    env = LogicBoard(BOARD)
+    s = env.reset(START)
+    agent.begin_episode(s)
+    a = agent.act(s)
+    s_next, r, done = env.step(a)
+    agent.observe(s, a, r, s_next, done)
+    arrays = {k: v.copy() for k, v in agent.state_arrays().items()}
+    assert len(arrays["trace_pairs"]) == 1
+    arrays["trace_pairs"][0, 1] = BOARD.n_cells
+    with pytest.raises(AgentStateError, match="off the board"):
+        make_agent("sarsa_lambda", BOARD, 0).load_arrays(arrays)

@@ -83,6 +83,21 @@ def test_train_random_starts(tmp_path: Path, capsys: pytest.CaptureFixture[str])
             "table=dense",
         ],
         ["train", "--board", "BW/WB"],
+        [
+            "train",
+            "--board",
+            "BW/WB",
+            "--start",
+            "0,1",
+            "--param",
+            "lam=null",
+            "--agent",
+            "predictive",
+        ],
+        ["train", "--board", "BW/WB", "--start", "0,1", "--param", "optimistic_cost=-1"],
+        ["train", "--board", "BW/WB", "--start", "0,1", "--seed", "-3"],
+        ["train", "--random-starts", "--rows", "4", "--cols", "2", "--start", "3,0"],
+        ["train", "--random-starts", "--board", "BW/WW", "--start", "0,0"],
         ["policy", "/nonexistent/run", "--board", "BW", "--start", "0,1"],
     ],
 )
@@ -120,3 +135,17 @@ def test_policy_refuses_a_board_it_cannot_represent(
     )
     code, _, err = run_cli(["policy", str(run), "--board", "BWB", "--start", "0,1"], capsys)
     assert code == 2 and "cannot represent" in err and err.count("\n") == 1
+
+
+def test_policy_refuses_a_config_with_a_bad_v_b(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    args = ["train", "--board", "BW/WB", "--start", "0,1", "--agent", "factored", "--seed", "0"]
+    assert (
+        run_cli([*args, "--actions", "5", "--backend", "logic", "--out", str(run)], capsys)[0] == 0
+    )
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "v_b": [1]}))
+    code, _, err = run_cli(["policy", str(run), "--board", "BW/WB", "--start", "0,1"], capsys)
+    assert code == 2 and "v_b must be a number" in err and err.count("\n") == 1

@@ -81,3 +81,16 @@ def test_foreign_or_mismatched_state_is_refused(tmp_path: Path) -> None:
     (run / CONFIG).write_text("{not json")
     with pytest.raises(RunFolderError, match="JSON"):
         load_agent(run)
+
+
+def test_bare_npy_or_non_array_member_is_refused_in_one_line(tmp_path: Path) -> None:
+    run = make_run(tmp_path)
+    with open(run / AGENT, "wb") as f:  # a bare .npy under the NPZ's name
+        np.save(f, np.zeros(3))
+    with pytest.raises(RunFolderError, match="single array") as info:
+        load_agent(run)
+    assert "\n" not in str(info.value)
+    with zipfile.ZipFile(run / AGENT, "w") as z:  # np.load returns such members as bytes
+        z.writestr("agent_name", "sarsa_lambda")
+    with pytest.raises(RunFolderError, match="'agent_name' is no array"):
+        load_agent(run)

@@ -52,20 +52,33 @@ def test_ik_unreachable_target_exits_3(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "text", ["a,b,c\n1,2,3\n", "x,y,z\n1,2\n", "x,y,z\n1,2,zz\n", "x,y,z\n", "x,y,z\n1,nan,3\n"]
+    "text",
+    [
+        "a,b,c\n1,2,3\n",
+        "x,y,z\n1,2\n",
+        "x,y,z\n1,2,zz\n",
+        "x,y,z\n",
+        "x,y,z\n1,nan,3\n",
+        b"\xff\xfex,y,z\n",
+    ],
 )
 def test_ik_malformed_targets_exit_2_in_one_line(tmp_path, capsys, text):
     csv = tmp_path / "t.csv"
-    csv.write_text(text)
+    csv.write_bytes(text if isinstance(text, bytes) else text.encode())
     assert main(["ik", "--targets", str(csv), "--json"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("minarm ik: error:") and err.count("\n") == 1
+    assert str(csv) in err
 
 
-def test_bad_options_exit_2(capsys):
+def test_bad_options_exit_2(tmp_path, capsys):
     assert main(["ik", "--rows", "0"]) == 2
     assert main(["model", "--info", "--origin", "1"]) == 2
     assert main(["ik", "--targets", "/nonexistent.csv"]) == 2
+    assert main(["model", "--export", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert main(["run", "--size", "13x7", "--out", str(tmp_path / "r")]) == 2
+    assert not (tmp_path / "r").exists()  # refused before training, not after
     with pytest.raises(SystemExit) as info:
         main(["ik", "--solver", "jacobian"])
     assert info.value.code == 2

@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 
 from minarm_mj.cli import main
-from minarm_mj.results import TIMINGS
+from minarm_mj.results import TIMINGS, read_run
+from minarm_mj.sweep import RunOutcome, run_local
+from minarm_mj.sweep_config import RunJob
 
 TINY = """
 seeds = 2
@@ -34,6 +36,7 @@ black = 5
 
 
 BOARD = '[[board]]\nspec = "BW"\nstart = [0, 0]\n'
+GOOD_BOARD = '[[board]]\nspec = "BW/WB"\nstart = [1, 0]\n'
 
 
 def sweep(tmp: Path, text: str, *extra: str) -> tuple[int, Path]:
@@ -93,26 +96,41 @@ def test_ray_gives_the_same_aggregate(local_sweep: Path, tmp_path: Path) -> None
     assert deterministic(out) == deterministic(local_sweep)
 
 
-def test_resume_after_sigkill(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    config = tmp_path / "sweep.toml"
-    config.write_text(
-        'seeds = 4\nactions = 6000\n[[agent]]\nname = "q_learning"\n'
-        '[[board]]\nspec = "BW/WB/BW/WB"\nstart = [3, 0]\n'
-    )
-    out = tmp_path / "out"
+# ~0.3 s a run: long enough that a poll at 20 ms on a loaded machine stops the sweep in time
+SLOW = (
+    'seeds = 4\nactions = 60000\n[[agent]]\nname = "q_learning"\n'
+    '[[board]]\nspec = "BW/WB/BW/WB"\nstart = [3, 0]\n'
+)
+
+
+def stop_after_first_run(config: Path, out: Path, signum: int, stderr: Path) -> int:
+    """A one-worker sweep in its own process group, sent `signum` once a run is done."""
     argv = [sys.executable, "-m", "minarm_mj.cli", "sweep", str(config), "--out", str(out)]
-    proc = subprocess.Popen(
-        [*argv, "--workers", "1"], stderr=subprocess.DEVNULL, start_new_session=True
-    )
+    with open(stderr, "w") as err:
+        proc = subprocess.Popen([*argv, "--workers", "1"], stderr=err, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
         while not list(out.glob("runs/*/*/summary.json")) and time.monotonic() < deadline:
-            assert proc.poll() is None, "the sweep ended before it could be killed"
+            assert proc.poll() is None, "the sweep ended before it could be stopped"
             time.sleep(0.02)
+        os.killpg(proc.pid, signum)  # the sweep and its pool worker, as a terminal would
+        return proc.wait(timeout=20)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool worker
-        proc.wait()
-    finished = len(list(out.glob("runs/*/*/summary.json")))
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def finished_runs(out: Path) -> int:
+    return len(list(out.glob("runs/*/*/summary.json")))
+
+
+def test_resume_after_sigkill(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "sweep.toml"
+    config.write_text(SLOW)
+    out = tmp_path / "out"
+    assert stop_after_first_run(config, out, signal.SIGKILL, tmp_path / "err") == -signal.SIGKILL
+    finished = finished_runs(out)
     assert 1 <= finished < 4
     code = main(["sweep", str(config), "--out", str(out), "--resume", "--workers", "2", "--json"])
     report = json.loads(capsys.readouterr().out)
@@ -159,6 +177,9 @@ def test_broken_cells_are_recorded(tmp_path: Path, capsys: pytest.CaptureFixture
             "backend:",
         ),
         ("seeds = [\n", "not valid TOML"),
+        # train takes the last --seed, so this one would run every seed as seed 3
+        ('train_args = ["--seed=3"]\n[[agent]]\nname = "sarsa"\n' + BOARD, "--seed is set by"),
+        ('train_args = ["--backe", "mujoco"]\n[[agent]]\nname = "sarsa"\n' + BOARD, "--backend"),
         ('seeds = 1\n[[board]]\nspec="BW"\nstart=[0,0]\n', "agent: missing"),
     ],
 )
@@ -169,3 +190,60 @@ def test_config_errors_exit_2_in_one_line(
     err = capsys.readouterr().err
     assert code == 2 and key in err and err.count("\n") == 1
     assert err.startswith("minarm sweep: error: ") and not out.exists()
+
+
+def test_ctrl_c_stops_at_once_and_resumes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """SIGINT to the process group: the run in hand stops, the queued ones never start."""
+    config = tmp_path / "sweep.toml"
+    config.write_text(SLOW)
+    out = tmp_path / "out"
+    assert stop_after_first_run(config, out, signal.SIGINT, tmp_path / "err") == 130
+    err = (tmp_path / "err").read_text()
+    assert "interrupted; go on with: minarm sweep" in err and "--resume" in err
+    assert "Traceback" not in err
+    finished = finished_runs(out)
+    assert 1 <= finished <= 2  # the queued runs were cancelled, not run first
+    for error in out.glob("runs/*/*/error.json"):
+        assert json.loads(error.read_text())["error"].startswith("stopped by SIGINT")
+    code = main(["sweep", str(config), "--out", str(out), "--resume", "--workers", "2", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["skipped"] == finished and report["completed"] == 4 - finished
+
+
+def test_an_interrupted_summary_is_not_finished(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """train's summary of a run stopped by a signal, left if the worker died before the
+    sweep deleted it, is never a result and is run again on resume."""
+    text = 'seeds = 2\nactions = 50\n[[agent]]\nname = "factored"\n' + GOOD_BOARD
+    code, out = sweep(tmp_path, text, "--workers", "1")
+    assert code == 0
+    path = next(out.glob("runs/*/seed-1/summary.json"))
+    path.write_text(json.dumps({**json.loads(path.read_text()), "interrupted": True}))
+    assert read_run(path.parent, "cell", 1).status == "missing"
+    code, _ = sweep(tmp_path, text, "--resume", "--workers", "1", "--json")
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["skipped"] == 1 and report["completed"] == 1
+    assert json.loads(path.read_text())["interrupted"] is False
+
+
+def die_on_seed_2(job: RunJob) -> RunOutcome:
+    """A pool worker (in a spawn child) that dies on one job, as a crashing run would."""
+    if job.seed == 2:
+        os._exit(3)
+    time.sleep(0.05)
+    return RunOutcome(job.run_dir, True, None, 0.0)
+
+
+def test_a_dying_worker_fails_only_its_own_run(tmp_path: Path) -> None:
+    """The broken pool's other runs are rerun alone, not charged with the death."""
+    jobs = [RunJob("cell", seed, str(tmp_path / f"seed-{seed}"), ()) for seed in range(6)]
+    outcomes = {o.run_dir: o for o in run_local(jobs, 2, worker=die_on_seed_2)}
+    assert sorted(outcomes) == sorted(j.run_dir for j in jobs)
+    assert [s for s in range(6) if not outcomes[str(tmp_path / f"seed-{s}")].ok] == [2]
+    assert outcomes[str(tmp_path / "seed-2")].error == "the worker process died (tried twice)"
+    assert json.loads((tmp_path / "seed-2" / "error.json").read_text())["error"].startswith(
+        "the worker process died"
+    )

@@ -11,7 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from learning.runs import CHECKPOINT, load_agent, load_checkpoint, read_episodes
+from learning.runs import (
+    CHECKPOINT,
+    RunFolderError,
+    load_agent,
+    load_checkpoint,
+    read_episodes,
+)
 from minarm_mj.cli import main
 from minarm_mj.moves import MOVES, read_moves
 
@@ -80,11 +86,17 @@ def _spawn(args, cwd):
     )
 
 
-def _wait_for(path: Path, proc, timeout=60.0):
+def _wait_for(run: Path, proc, real_actions=1, timeout=60.0):
+    """Until the run's checkpoint counts at least `real_actions`."""
     deadline = time.monotonic() + timeout
-    while not path.exists():
+    while True:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint appeared"
+        try:
+            if load_checkpoint(run)[0].loop.real_actions >= real_actions:
+                return
+        except RunFolderError:
+            pass  # not written yet
         time.sleep(0.005)
 
 
@@ -101,7 +113,7 @@ def uninterrupted(tmp_path_factory):
 def test_resume_after_sigkill_matches_an_uninterrupted_run(tmp_path, uninterrupted, capsys):
     run = tmp_path / "killed"
     proc = _spawn([*ARGS, "--out", str(run)], tmp_path)
-    _wait_for(run / CHECKPOINT, proc)
+    _wait_for(run, proc)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL  # really killed, not finished
@@ -119,10 +131,27 @@ def test_resume_after_sigkill_matches_an_uninterrupted_run(tmp_path, uninterrupt
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
+def test_killed_before_its_first_episode_the_run_still_resumes(tmp_path, uninterrupted, capsys):
+    run = tmp_path / "early"
+    proc = _spawn([*ARGS, "--out", str(run)], tmp_path)
+    deadline = time.monotonic() + 60.0
+    while not (run / "config.json").exists():  # the folder now holds a run: kill at once
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.001)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert main(["train", "--resume", str(run), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["real_actions"] == 300 and s["misses"] == 0 and s["wrong_cells"] == 0
+    assert (run / MOVES).read_bytes() == (uninterrupted / MOVES).read_bytes()
+    assert (run / "episodes.csv").read_bytes() == (uninterrupted / "episodes.csv").read_bytes()
+
+
 def test_sigint_stops_with_a_final_checkpoint_and_resumes(tmp_path, capsys):
     run = tmp_path / "interrupted"
     proc = _spawn([*ARGS, "--out", str(run), "--json"], tmp_path)
-    _wait_for(run / CHECKPOINT, proc)
+    _wait_for(run, proc)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

@@ -1,8 +1,10 @@
 """`minarm render`: the MP4 decodes, has the expected frames, and touched cells turn white."""
 
 import json
+import subprocess
 
 import imageio.v3 as iio
+import imageio_ffmpeg
 import mujoco
 import numpy as np
 import pytest
@@ -63,6 +65,18 @@ def test_greedy_video_shows_black_cells_turning_white(run, capsys):
     assert np.abs(still.astype(int) - frames[-1]).mean() < 8  # the last frame (after coding)
 
 
+def test_video_is_h264_yuv420p(run, capsys):
+    doc = render(capsys, run, "--out", str(run / "codec.mp4"))
+    probe = subprocess.run(
+        [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", doc["video"]],
+        capture_output=True,
+        text=True,
+    )
+    stream = next(line for line in probe.stderr.splitlines() if "Video:" in line)
+    assert "h264" in stream and "yuv420p" in stream and f"{W}x{H}" in stream, stream
+    assert not list(run.glob(".codec.*"))  # no temporary file left behind
+
+
 def test_recorded_episodes_replay_as_trained(run, capsys):
     doc = render(capsys, run, "--episodes", "first,last", "--out", str(run / "e.mp4"))
     assert [e["title"] for e in doc["episodes"]] == ["EPISODE 0", "EPISODE 5"]
@@ -75,6 +89,19 @@ def test_bad_render_options_are_one_line_errors(run, capsys):
         assert main(["render", str(run), *args]) == 2
         err = capsys.readouterr().err
         assert err.startswith("minarm render: error:") and err.count("\n") == 1
+
+
+def test_a_folder_that_is_not_a_run_is_a_one_line_error(run, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    config = json.loads((run / "config.json").read_text())
+    for folder, start in ((tmp_path, None), (tmp_path / "missing", None), (broken, 5)):
+        if start is not None:
+            (folder / "config.json").write_text(json.dumps({**config, "start": start}))
+        assert main(["render", str(folder)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("minarm render: error:") and err.count("\n") == 1, err
+        assert "not a run folder" in err or "bad board, start" in err, err
 
 
 def test_overlay_text_draws_into_the_frame():
