@@ -117,7 +117,7 @@ class BoardEnv(gym.Env[dict[str, Any], np.int64]):
         if not self.action_space.contains(a):
             raise ValueError(f"action {action!r} is not a cell of the board")
         self._state, reward, done = self.core.step(a)
-        self._cells.append(a)
+        self._cells.append(self._state.position)  # where the pointer landed
         info = self._info(self._state)
         if done:
             assert self._start is not None

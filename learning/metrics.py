@@ -23,15 +23,16 @@ def path_length(board: Board, cells: Sequence[int]) -> float:
     return float(sum(board.dist[a, b] for a, b in itertools.pairwise(cells)))
 
 
-def episode_metrics(board: Board, start: State, actions: Sequence[int]) -> tuple[float, float]:
-    """(n_s, l_t) of one episode from its start state and the cells it was sent to."""
+def episode_metrics(board: Board, start: State, cells: Sequence[int]) -> tuple[float, float]:
+    """(n_s, l_t) of one episode from its start state and the cells the pointer landed on
+    (on the arm these are the touched cells, which a miss makes differ from the commands)."""
     blacks = board.black_cells(start.black)
     n_bk = len(blacks)
     if n_bk == 0:
         raise ValueError("an episode needs at least one black cell")
     d_b_star = float(min(board.dist[start.position, b] for b in blacks))
-    length = path_length(board, [start.position, *actions])
-    return n_s(len(actions), n_bk), l_t(length, d_b_star, n_bk)
+    length = path_length(board, [start.position, *cells])
+    return n_s(len(cells), n_bk), l_t(length, d_b_star, n_bk)
 
 
 def moving_average(values: Sequence[float], window: int = 20) -> np.ndarray:

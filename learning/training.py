@@ -298,7 +298,7 @@ class Trainer:
             loop.real_actions += 1
             loop.ep_steps += 1
             loop.ep_return += r
-            loop.ep_cells.append(a)
+            loop.ep_cells.append(s_next.position)  # where the pointer is, not where it was sent
             loop.state = s_next
             if tracking:
                 self._check()

@@ -88,3 +88,40 @@ def test_loop_state_round_trip() -> None:
     for key, value in loop.to_arrays().items():
         assert (value == again.to_arrays()[key]).all(), key
     assert again.rng.random() == loop.rng.random()
+
+
+class LandsOnStartBoard(LogicBoard):
+    """An arm that, on its first move of an episode, presses the cell next to the one it was
+    sent to (cell index + 1): the metrics must follow the pointer, not the commands."""
+
+    def reset(self, state):  # type: ignore[no-untyped-def]
+        self.first = True
+        return super().reset(state)
+
+    def step(self, action: int):  # type: ignore[no-untyped-def]
+        if self.first:
+            self.first = False
+            action = (action + 1) % self.board.n_cells
+        return super().step(action)
+
+
+def test_episode_metrics_follow_the_cells_the_pointer_landed_on() -> None:
+    from learning.metrics import episode_metrics
+
+    env = LandsOnStartBoard(BOARD)
+    records: list[EpisodeRecord] = []
+    landed: list[int] = []
+    agent = make_agent("sarsa", BOARD, 0)
+    trainer = Trainer(
+        env,
+        agent,
+        start=START,
+        on_episode=[records.append],
+        on_action=[lambda t: landed.append(env.state.position)],
+    )
+    trainer.run(60)
+    done = [r for r in records if r.complete]
+    assert done
+    first = done[0]
+    cells = landed[: first.steps]
+    assert (first.n_s, first.l_t) == episode_metrics(BOARD, START, cells)
