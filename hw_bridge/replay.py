@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ from hw_bridge.messages import DoneResult, EventKind
 from ik.trajectory import cell_move_legs
 from learning.board import Board, State
 from learning.reward import step as board_step
+from learning.runs import git_commit
 
 SCHEMA = "minarm-replay/1"
 APPROACH, LIFT, TRANSFER, PRESS, RETREAT = "approach", "lift", "transfer", "press", "retreat"
@@ -211,26 +211,6 @@ def read_log(path: Path) -> LogContents:
     events = [r for r in records if r["type"] in ("event", "link")]
     ends = [r for r in records if r["type"] == "end"]
     return LogContents(header, steps, events, ends[-1] if ends else None, truncated)
-
-
-def git_commit(repo: Path | None = None) -> str | None:
-    """HEAD of the code's repository, '+dirty' if it has changes; None outside git."""
-    where = str(repo or Path(__file__).resolve().parent)
-    try:
-        head = subprocess.run(
-            ["git", "-C", where, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
-        )
-        if head.returncode != 0:
-            return None
-        dirty = subprocess.run(
-            ["git", "-C", where, "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def device_header(info: DeviceInfo) -> dict[str, Any]:

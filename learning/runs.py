@@ -19,10 +19,13 @@ import hashlib
 import io
 import json
 import os
+import platform
+import subprocess
 import tempfile
 import zipfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -252,3 +255,34 @@ def load_checkpoint(run_dir: Path) -> tuple[Checkpoint, dict[str, Any]]:
     if loop.real_actions < 0 or any(n < 0 for n in rows.values()):
         raise RunFolderError(f"{path}: negative counters")
     return Checkpoint(agent, loop, rows), config
+
+
+def git_commit(repo: Path | None = None) -> str | None:
+    """HEAD of the code's repository, '+dirty' if it has changes; None outside git."""
+    where = str(repo or Path(__file__).resolve().parent)
+    try:
+        head = subprocess.run(
+            ["git", "-C", where, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(
+            ["git", "-C", where, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def provenance() -> dict[str, Any]:
+    """What produced a result (SIM.md: store seeds, versions and git SHA with results)."""
+    versions = {}
+    for package in ("minarm", "numpy", "mujoco", "dm-control", "mink", "gymnasium"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return {"git_commit": git_commit(), "python": platform.python_version(), **versions}

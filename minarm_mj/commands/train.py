@@ -35,6 +35,7 @@ from learning.runs import (
     SUMMARY,
     RunFolderError,
     load_checkpoint,
+    provenance,
     read_episodes,
     save_agent,
     save_checkpoint,
@@ -538,6 +539,7 @@ def run(args: argparse.Namespace) -> int:
     result["run_dir"] = str(job.folder)
     result["total_wall_s"] = time.perf_counter() - started
     result["interrupted"] = bool(caught)
+    result["provenance"] = provenance()
     write_json(job.folder / SUMMARY, result)
     if args.json:
         print(json.dumps(result))

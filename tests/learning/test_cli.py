@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from minarm_mj.cli import main
@@ -26,6 +27,9 @@ def test_train_and_policy(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert summary["real_actions"] == 25 and summary["first_optimal"] <= 20
     assert summary["greedy_path"] == [[3, 0], [3, 1], [2, 0], [1, 1], [0, 0]]
     assert summary["greedy_return"] == summary["optimal_return"] == -7.0
+    stored = json.loads((run / "summary.json").read_text())
+    assert stored["provenance"]["numpy"] == np.__version__
+    assert stored["provenance"]["git_commit"]  # the tests run inside the repository
     assert {p.name for p in run.iterdir()} == {
         "config.json",
         "episodes.csv",
