@@ -4,10 +4,11 @@ Defaults are the paper's: the simulated arm executes every real action (`--backe
 mujoco`), board and start are config A, the learner is `predictive`, K = 1000. The run
 folder (`learning.runs`) gets, besides config, episodes, agent and summary: `moves.csv`
 (what the arm did on every real action, MuJoCo back end), `checkpoint.npz` (every
-`--checkpoint-every` episodes and at exit) and the plots (learning curves; Q maps where the
-agent has a Q table). SIGINT (or SIGTERM) ends the run after the real action in hand with a
-final checkpoint (exit 130 / 143); `--resume RUN_DIR` goes on from the last checkpoint,
-cutting the records back to it, so a SIGKILL loses at most the actions since then.
+`--checkpoint-every` episodes, on the arm by default every episode, and at exit) and the
+plots (learning curves; Q maps where the agent has a Q table). SIGINT (or SIGTERM) ends the
+run after the real action in hand with a final checkpoint (exit 130 / 143); `--resume
+RUN_DIR` goes on from the last checkpoint, cutting the records back to it, so a SIGKILL
+loses at most the actions since then.
 """
 
 from __future__ import annotations
@@ -59,7 +60,10 @@ HELP = "Train a learner for K real actions (the simulated arm by default); write
 BACKENDS = ("mujoco", "logic")
 DEFAULT_AGENT = "predictive"
 DEFAULT_ACTIONS = 1000
-DEFAULT_CHECKPOINT_EVERY = 20
+# Episodes between checkpoints. On the arm an episode is seconds of real moves, so each one
+# is kept (a SIGKILL loses at most the episode in progress, ~13 ms of wall per checkpoint);
+# a logic-board episode costs microseconds, and a checkpoint each would dominate the run.
+DEFAULT_CHECKPOINT_EVERY = {"mujoco": 1, "logic": 1000}
 RUNS_DIR = Path("runs")
 CONFIG_A_TEXT = ",".join(map(str, CONFIG_A_START))
 # Options that define a run; with --resume they come from the run folder instead.
@@ -129,7 +133,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--checkpoint-every",
         type=int,
         metavar="N",
-        help=f"checkpoint every N episodes (default {DEFAULT_CHECKPOINT_EVERY}; 0: at exit only)",
+        help="checkpoint every N episodes (default: 1 on mujoco, 1000 on logic; 0: at exit only)",
     )
     parser.add_argument(
         "--move-time", type=float, help="seconds per arm move (mujoco; default 1.0)"
@@ -259,7 +263,9 @@ class Run:
     q_before: Any = None
 
     def checkpoint(self, loop: LoopState) -> None:
-        """Records first, then the checkpoint that counts them (atomic, one file)."""
+        """Records first, then the checkpoint that counts them (atomic, one file; it holds
+        the agent too, so agent.npz, the hand-over to policy/render/replay, is written only
+        when the run ends)."""
         if self.moves is not None:
             self.moves.sync()
         write_episodes(self.folder / EPISODES, self.records)
@@ -267,7 +273,6 @@ class Run:
         if self.moves is not None:
             rows["moves"] = self.moves.rows
         save_checkpoint(self.folder / CHECKPOINT, self.agent, loop, self.config, rows)
-        save_agent(self.folder / AGENT, self.agent)
 
 
 def _make_env(config: dict[str, Any], board: Board) -> Environment:
@@ -308,7 +313,7 @@ def _open(args: argparse.Namespace) -> tuple[Run, LoopState | None]:
         if args.checkpoint_every < 0:
             raise UsageError("--checkpoint-every must be >= 0")
         config["checkpoint_every"] = args.checkpoint_every
-    config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY)
+    config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY[config["backend"]])
     try:
         board = Board.from_spec(str(config["board"]))
         start = _start_of(config, board)
@@ -524,6 +529,7 @@ def run(args: argparse.Namespace) -> int:
     if job.moves is not None:
         job.moves.sync()
     job.checkpoint(trainer.loop)
+    save_agent(job.folder / AGENT, job.agent)
     write_episodes(job.folder / EPISODES, ended + partial)
     if job.moves is not None:
         job.moves.close()

@@ -47,6 +47,7 @@ def test_short_physics_run_end_to_end(tmp_path, capsys):
     assert config["backend"] == "mujoco" and config["board"] == "BW/WB/BW/WB"
     assert config["start"] == [3, 0] and config["move_time"] == 1.0
     assert config["control_hz"] == 100.0
+    assert config["checkpoint_every"] == 1  # a SIGKILL loses at most the episode in hand
     assert s["real_actions"] == 30 and s["misses"] == 0 and s["wrong_cells"] == 0
     assert s["greedy_path"] == [[3, 0], [3, 1], [2, 0], [1, 1], [0, 0]] and s["greedy_optimal"]
     moves = read_moves(run / MOVES)
