@@ -5,14 +5,18 @@ A learner never knows which environment it drives: the training loop talks to an
 on hardware), so it is the only thing the loop counts; resets are free. The Gymnasium
 wrapper (`learning.env.BoardEnv`) sits on top of this for outside tools; training bypasses
 it because its dict observations cost more than a logic step.
+
+A back end may also carry `task` (`learning.task.Task`: a cost table, slip): the training
+loop then scores greedy policies against that task instead of TASK.md's default.
 """
 
 from __future__ import annotations
 
+import random
 from typing import Protocol, runtime_checkable
 
 from learning.board import Board, State
-from learning.reward import default_v_b
+from learning.task import Task
 
 
 @runtime_checkable
@@ -32,16 +36,30 @@ class Environment(Protocol):
 
 
 class LogicBoard:
-    """The task's transition and reward (TASK.md) in plain Python, for speed."""
+    """The task's transition and reward (TASK.md) in plain Python, for speed.
 
-    def __init__(self, board: Board, v_b: float | None = None) -> None:
+    `task` swaps in a cost table or slipping moves (`learning.task`); `v_b` then comes from
+    it. `seed` seeds the slip draws, the only randomness a logic board has.
+    """
+
+    def __init__(
+        self, board: Board, v_b: float | None = None, *, task: Task | None = None, seed: int = 0
+    ) -> None:
+        if task is None:
+            task = Task.default(board, v_b)
+        elif v_b is not None and float(v_b) != task.v_b:
+            raise ValueError(f"v_b {v_b} differs from the task's {task.v_b}")
+        if (task.board.rows, task.board.cols) != (board.rows, board.cols):
+            raise ValueError(
+                f"the task is for a {task.board.rows}x{task.board.cols} board, "
+                f"not {board.rows}x{board.cols}"
+            )
         self.board = board
-        self.v_b = default_v_b(board) if v_b is None else float(v_b)
-        if self.v_b < 0:
-            raise ValueError(f"v_b must be >= 0, got {self.v_b}")
-        # Python lists: indexing a numpy array per step costs more than the whole step.
-        self._sq = board.sq_dist.tolist()
+        self.task = task
+        self.v_b = task.v_b
+        self._sq = task.cost_rows
         self._n = board.n_cells
+        self.rng = random.Random(seed) if task.slip > 0 else None  # seeding costs ~5 us
         self.state = board.reset(0) if board.black else State(0, 0)
 
     def reset(self, state: State) -> State:
@@ -55,6 +73,8 @@ class LogicBoard:
     def step(self, action: int) -> tuple[State, float, bool]:
         if not 0 <= action < self._n:
             raise ValueError(f"action {action} is not a cell of the board")
+        if self.rng is not None:
+            action = self.task.landed(action, self.rng)
         p, black = self.state
         bit = 1 << action
         r = -self._sq[p][action] if black & bit else -self.v_b

@@ -7,6 +7,10 @@ l_t measures Euclidean length, whose optimum is the same problem under `board.di
 cells alone decide both. Value iteration over the full MDP (`learning.value_iteration`)
 checks this reading.
 
+A cost table (`learning.task.Task`) replaces the squared steps of the "return" objective;
+the same caveat holds with `Task.white_detours_pay`. Slipping moves have no path optimum
+(`learning.value_iteration` solves that task).
+
 Ties: among equally short paths (to a relative 1e-9) the lexicographically smallest
 visiting order of cell indices wins, so results are deterministic and independent of the
 order in which `targets` is given.
@@ -17,13 +21,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from learning.board import Board, State
 from learning.metrics import episode_metrics, path_length
 from learning.reward import default_v_b, step
+
+if TYPE_CHECKING:
+    from learning.task import Task
 
 Objective = Literal["return", "length"]
 
@@ -115,17 +122,18 @@ def as_state(board: Board, start: int | State) -> State:
     return State(*start) if isinstance(start, tuple) else board.reset(int(start))
 
 
-def objective_cost(board: Board, objective: Objective) -> np.ndarray:
-    """Step costs whose path sum the objective minimises: squared steps or Euclidean."""
+def objective_cost(board: Board, objective: Objective, task: Task | None = None) -> np.ndarray:
+    """Step costs whose path sum the objective minimises: squared steps (or the task's cost
+    table) or Euclidean."""
     if objective == "return":
-        return board.sq_dist
+        return board.sq_dist if task is None else task.cost
     if objective == "length":
         return board.dist
     raise ValueError(f"objective must be 'return' or 'length', got {objective!r}")
 
 
 def optimal_order(
-    board: Board, start: int | State, objective: Objective = "return"
+    board: Board, start: int | State, objective: Objective = "return", task: Task | None = None
 ) -> tuple[list[int], float]:
     """Held-Karp on the board: visiting order of the black cells and the objective's cost.
 
@@ -133,13 +141,13 @@ def optimal_order(
     """
     state = as_state(board, start)
     return held_karp(
-        objective_cost(board, objective), state.position, board.black_cells(state.black)
+        objective_cost(board, objective, task), state.position, board.black_cells(state.black)
     )
 
 
-def optimal_return(board: Board, start: int | State) -> float:
+def optimal_return(board: Board, start: int | State, task: Task | None = None) -> float:
     """The best achievable return from the start (0 when nothing is black)."""
-    return -optimal_order(board, start, "return")[1]
+    return -optimal_order(board, start, "return", task)[1]
 
 
 @dataclass(frozen=True)
@@ -158,26 +166,38 @@ class EpisodeSummary:
         return (self.start, *self.order)
 
 
-def optimum(board: Board, start: int | State, objective: Objective = "return") -> EpisodeSummary:
+def optimum(
+    board: Board,
+    start: int | State,
+    objective: Objective = "return",
+    task: Task | None = None,
+) -> EpisodeSummary:
     """The objective's optimal path from the start with its return, length, n_s and l_t."""
     state = as_state(board, start)
     if state.black == 0:
         raise ValueError("no black cell left to touch from this start")
-    order, _ = optimal_order(board, state, objective)
-    return describe(board, state, order)
+    order, _ = optimal_order(board, state, objective, task)
+    return describe(board, state, order, task=task)
 
 
 def describe(
-    board: Board, start: int | State, order: Sequence[int], v_b: float | None = None
+    board: Board,
+    start: int | State,
+    order: Sequence[int],
+    v_b: float | None = None,
+    task: Task | None = None,
 ) -> EpisodeSummary:
-    """Return (eq. 9, white targets at -v_b), length, n_s and l_t of sending the pointer
-    along `order`; `v_b` defaults to `default_v_b(board)`."""
+    """Return (eq. 9 or the task's costs, white targets at -v_b), length, n_s and l_t of
+    sending the pointer along `order` (every move landing where sent); `v_b` defaults to the
+    task's or `default_v_b(board)`."""
     state = as_state(board, start)
-    v_b = default_v_b(board) if v_b is None else v_b
+    if v_b is None:
+        v_b = default_v_b(board) if task is None else task.v_b
+    cost = None if task is None else task.cost
     total = 0.0
     s = state
     for cell in order:
-        s, r, _ = step(board, s, int(cell), v_b)
+        s, r, _ = step(board, s, int(cell), v_b, cost)
         total += r
     n_s, l_t = episode_metrics(board, state, order)
     return EpisodeSummary(

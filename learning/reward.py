@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from learning.board import Board, State
 
 
@@ -10,14 +12,20 @@ def default_v_b(board: Board) -> float:
     return float((board.rows - 1) ** 2 + (board.cols - 1) ** 2)
 
 
-def reward(board: Board, state: State, action: int, v_b: float) -> float:
+def reward(
+    board: Board, state: State, action: int, v_b: float, cost: np.ndarray | None = None
+) -> float:
+    """Eq. 9, or `cost[p, action]` for a black target when a cost table is given."""
     if state.black >> action & 1:
-        return -float(board.sq_dist[state.position, action])
+        table = board.sq_dist if cost is None else cost
+        return -float(table[state.position, action])
     return -float(v_b)
 
 
-def step(board: Board, state: State, action: int, v_b: float) -> tuple[State, float, bool]:
+def step(
+    board: Board, state: State, action: int, v_b: float, cost: np.ndarray | None = None
+) -> tuple[State, float, bool]:
     """The logic transition: the pointer lands on `action`, a black target turns white."""
-    r = reward(board, state, action, v_b)
+    r = reward(board, state, action, v_b, cost)
     nxt = State(action, state.black & ~(1 << action))
     return nxt, r, nxt.black == 0

@@ -9,6 +9,11 @@ is in `LoopState`, which converts to plain arrays for NPZ.
 Protocol (a) (TASK.md): with `check_start`, the greedy path from that start is scored after
 every real action; the agent's `version` tells when it can have changed, so a check costs
 nothing while it has not. Protocol (b): `fraction_optimal` over all valid start states.
+
+Task variants (`learning.task`, read from the back end's `task`): with a cost table the
+greedy path is scored on those costs; with slipping moves a path is a matter of chance, so
+the greedy *policy* is scored instead: its exact expected return from the start (every state
+it can reach, `learning.value_iteration.evaluate_subsets`) against the task's optimum.
 """
 
 from __future__ import annotations
@@ -26,7 +31,13 @@ from learning.board import Board, BoardSpecError, State, valid_start_states
 from learning.environment import Environment, LogicBoard
 from learning.exact import optimal_return as exact_optimal_return
 from learning.metrics import episode_metrics
-from learning.value_iteration import value_iteration
+from learning.task import Task
+from learning.value_iteration import (
+    SubsetSolution,
+    evaluate_subsets,
+    solve_subsets,
+    value_iteration,
+)
 
 RETURN_ATOL = 1e-9
 MAX_FRACTION_STATES = 50_000  # fraction_optimal enumerates every valid start state
@@ -60,8 +71,15 @@ def random_start(board: Board, rng: random.Random) -> State:
 # --- optimal returns and greedy paths -----------------------------------------------------
 
 
-def optimal_return(board: Board, state: State, v_b: float) -> float:
-    """The task optimum; Held-Karp over black cells is exact when no white detour can pay."""
+def optimal_return(board: Board, state: State, v_b: float, task: Task | None = None) -> float:
+    """The task optimum; Held-Karp over black cells is exact when no white detour can pay.
+
+    With a `task` (its v_b wins), its costs and slip; the stochastic optimum is an expected
+    return.
+    """
+    if task is not None and not task.is_default:
+        return _task_optimum(task, state)
+    v_b = v_b if task is None else task.v_b
     d2_max = float(board.sq_dist.max())
     if v_b >= d2_max - 1:  # a white detour costs v_b + (>= 1) > any direct step
         return exact_optimal_return(board, state)
@@ -71,6 +89,39 @@ def optimal_return(board: Board, state: State, v_b: float) -> float:
 @cache
 def _value_table(rows: int, cols: int, v_b: float) -> np.ndarray:
     return value_iteration(Board(rows, cols), v_b).values
+
+
+def _task_optimum(task: Task, state: State) -> float:
+    if task.deterministic and not task.white_detours_pay():
+        return exact_optimal_return(task.board, state, task)
+    if task.deterministic:
+        if "values" not in task._cache:
+            task._cache["values"] = value_iteration(task.board, task=task).values
+        return float(task._cache["values"][task.board.state_index(state)])
+    return _stochastic_solution(task, state.black).value(state)
+
+
+def _stochastic_solution(task: Task, black: int) -> SubsetSolution:
+    """The slipping task's optimum over the subsets of `black`, cached on the task."""
+    key = ("subsets", black)
+    if key not in task._cache:
+        targets = task.board.black_cells(black)
+        task._cache[key] = solve_subsets(task.cost, task.v_b, task.landing, targets)
+    return task._cache[key]
+
+
+def _all_optima_of(
+    board: Board, v_b: float, task: Task | None
+) -> tuple[tuple[State, ...], np.ndarray]:
+    if task is None or task.is_default:
+        return _all_optima(board.rows, board.cols, float(v_b if task is None else task.v_b))
+    if "all_optima" not in task._cache:
+        starts = valid_start_states(board)
+        task._cache["all_optima"] = (
+            tuple(starts),
+            np.array([_task_optimum(task, s) for s in starts]),
+        )
+    return task._cache["all_optima"]
 
 
 @cache
@@ -88,15 +139,21 @@ class GreedyPath:
 
 
 def greedy_path(
-    agent: Agent, board: Board, start: State, v_b: float, cap: int | None = None
+    agent: Agent,
+    board: Board,
+    start: State,
+    v_b: float,
+    cap: int | None = None,
+    task: Task | None = None,
 ) -> GreedyPath:
     """Follow the agent's greedy actions on the logic board from `start`.
 
     A path longer than `cap` (4 * n_cells) or one that revisits a state (the greedy policy
-    is deterministic, so it would loop for ever) is not done and never optimal.
+    is deterministic, so it would loop for ever) is not done and never optimal. With a
+    `task`, moves cost what it says and land where they are sent (the intended path).
     """
     cap = 4 * board.n_cells if cap is None else cap
-    env = LogicBoard(board, v_b)
+    env = LogicBoard(board, v_b) if task is None else LogicBoard(board, task=task.without_slip())
     s = env.reset(start)
     seen = {s}
     cells: list[int] = []
@@ -115,20 +172,44 @@ def greedy_path(
 
 
 def is_optimal(path: GreedyPath, optimum: float) -> bool:
-    return path.done and abs(path.ret - optimum) <= RETURN_ATOL * max(1.0, abs(optimum))
+    return path.done and close_to(path.ret, optimum)
 
 
-def fraction_optimal(agent: Agent, board: Board, v_b: float) -> float:
-    """Protocol (b): the share of all valid start states whose greedy path is optimal."""
+def close_to(value: float, optimum: float) -> bool:
+    return abs(value - optimum) <= RETURN_ATOL * max(1.0, abs(optimum))
+
+
+def greedy_policy_values(agent: Agent, task: Task, black: int) -> SubsetSolution:
+    """The agent's greedy policy over every state whose black cells lie in `black`, and its
+    exact expected return from each of them on `task` (-inf where it may never finish)."""
+    board = task.board
+    targets = board.black_cells(black)
+    k, n = len(targets), board.n_cells
+    policy = np.full((n, 1 << k), -1, dtype=np.int64)
+    for m in range(1, 1 << k):
+        mask = sum(1 << c for j, c in enumerate(targets) if m >> j & 1)
+        for p in range(n):
+            policy[p, m] = agent.greedy_action(State(p, mask))
+    values = evaluate_subsets(task.cost, task.v_b, task.landing, targets, policy)
+    return SubsetSolution(tuple(targets), values, policy, 0)
+
+
+def fraction_optimal(agent: Agent, board: Board, v_b: float, task: Task | None = None) -> float:
+    """Protocol (b): the share of all valid start states whose greedy path (greedy policy,
+    with slipping moves) is optimal."""
     n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
     if n_valid > MAX_FRACTION_STATES:
         raise BoardSpecError(
             f"a {board.rows}x{board.cols} board has {n_valid} start states; scoring all of "
             f"them is limited to {MAX_FRACTION_STATES}"
         )
-    starts, optima = _all_optima(board.rows, board.cols, float(v_b))
+    starts, optima = _all_optima_of(board, v_b, task)
+    if task is not None and not task.deterministic:
+        scored = greedy_policy_values(agent, task, (1 << board.n_cells) - 1)
+        hits = sum(close_to(scored.value(s), opt) for s, opt in zip(starts, optima, strict=True))
+        return hits / len(starts)
     hits = sum(
-        is_optimal(greedy_path(agent, board, s, v_b), opt)
+        is_optimal(greedy_path(agent, board, s, v_b, task=task), opt)
         for s, opt in zip(starts, optima, strict=True)
     )
     return hits / len(starts)
@@ -224,6 +305,7 @@ class Trainer:
         self.env, self.agent, self.start = env, agent, start
         self.board = env.board
         self.v_b = float(env.v_b)
+        self.task: Task | None = getattr(env, "task", None)
         self.loop = loop if loop is not None else LoopState(seed)
         self.on_episode, self.on_action = list(on_episode), list(on_action)
         self.max_episode_steps = max_episode_steps
@@ -233,7 +315,7 @@ class Trainer:
         # Set from outside (a signal handler): the loop ends after the real action in hand.
         self.stop_requested = False
         if check_start is not None:
-            self.optimum = optimal_return(self.board, check_start, self.v_b)
+            self.optimum = optimal_return(self.board, check_start, self.v_b, self.task)
             self.optimal_now = len(self.loop.flips) % 2 == 1
             if self.loop.real_actions == 0 and not self.loop.flips:
                 self._check()
@@ -248,8 +330,13 @@ class Trainer:
         if version == self._checked_version or self.check_start is None:
             return
         self._checked_version = version
-        path = greedy_path(self.agent, self.board, self.check_start, self.v_b)
-        now = is_optimal(path, self.optimum)
+        start = self.check_start
+        if self.task is not None and not self.task.deterministic:
+            value = greedy_policy_values(self.agent, self.task, start.black).value(start)
+            now = close_to(value, self.optimum)
+        else:
+            path = greedy_path(self.agent, self.board, start, self.v_b, task=self.task)
+            now = is_optimal(path, self.optimum)
         if now != self.optimal_now:
             self.loop.flips.append(self.loop.real_actions)
             self.optimal_now = now

@@ -15,6 +15,7 @@ from learning.agents.predictive import PredictiveAgent
 from learning.agents.q_learning import QLearningAgent
 from learning.agents.sarsa import SarsaAgent
 from learning.agents.sarsa_lambda import SarsaLambdaAgent
+from learning.agents.structure import StructureAgent
 from learning.board import Board
 
 AGENTS: dict[str, type[Agent]] = {
@@ -26,6 +27,7 @@ AGENTS: dict[str, type[Agent]] = {
         DynaQAgent,
         PredictiveAgent,
         FactoredAgent,
+        StructureAgent,
     )
 }
 

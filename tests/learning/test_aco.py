@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from learning import aco
 from learning.aco import AcsParams, aco_solve, nearest_neighbour_cost
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, State, valid_start_states
 from learning.exact import optimal_order
@@ -24,7 +25,24 @@ def test_config_a_optimum_with_fixed_seed() -> None:
     result = aco_solve(board, start, seed=0)
     assert [board.rc(c) for c in result.order] == [(3, 1), (2, 0), (1, 1), (0, 0)]
     assert result.cost == 7.0
-    assert 1 <= result.iteration_found <= 500
+
+
+def test_iteration_found_is_the_iteration_that_first_reached_the_best_cost(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Random numbers are drawn in blocks of iterations; with one iteration per block a run
+    # cut short draws exactly the numbers of the long run's first iterations. Cut it just
+    # before the reported iteration and the best cost is not reached yet; cut it there and
+    # it is.
+    monkeypatch.setattr(aco, "_RANDOM_BLOCK", 1)
+    board, start = config_a()
+    full = aco_solve(board, start, seed=2)
+    found = full.iteration_found
+    assert full.cost == 7.0 and 1 < found <= 500  # this seed's ants need a few iterations
+    before = aco_solve(board, start, seed=2, params=AcsParams(iterations=found - 1))
+    at = aco_solve(board, start, seed=2, params=AcsParams(iterations=found))
+    assert before.cost > 7.0
+    assert at == full
 
 
 def test_config_a_nearest_neighbour_is_worse_than_optimal() -> None:

@@ -8,22 +8,29 @@ import pytest
 from learning.agents import AGENTS, AgentStateError, make_agent
 from learning.agents.base import QTable, trace_bound
 from learning.agents.factored import FactoredAgent
+from learning.agents.predictive import PredictiveAgent
 from learning.agents.sarsa_lambda import SarsaLambdaAgent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State
 from learning.environment import LogicBoard
-from learning.training import Trainer, fraction_optimal, optimal_at
+from learning.training import Trainer, fraction_optimal, greedy_path, optimal_at
 
 BOARD = Board.from_spec(CONFIG_A_SPEC)
 START = BOARD.reset(BOARD.index(*CONFIG_A_START))
-# Real actions each learner gets on config A (seed 0); tabular ones need ~400 pairs tried.
+# Per learner on config A (seed 0): real actions run, and the real action by which the
+# greedy path must first be optimal, set well under the run's length so the bound can fail
+# (30 seeds measured the worst first-optimal at: sarsa 413, sarsa_lambda 1807 (seed 0: 649),
+# q_learning 398, dyna_q 559, predictive 518, factored 16, structure 8). Tabular learners
+# need ~400 pairs tried.
 BUDGET = {
-    "sarsa": 2000,
-    "sarsa_lambda": 2000,
-    "q_learning": 2000,
-    "dyna_q": 1500,
-    "predictive": 1000,
-    "factored": 20,
+    "sarsa": (2000, 600),
+    "sarsa_lambda": (2000, 1000),
+    "q_learning": (1000, 600),
+    "dyna_q": (1500, 800),
+    "predictive": (1000, 700),
+    "factored": (60, 20),
+    "structure": (60, 12),
 }
+HOLDS = ("q_learning", "dyna_q", "predictive", "factored", "structure")  # on-policy SARSA wavers
 
 
 def train(name: str, actions: int, seed: int = 0, **params: object) -> Trainer:
@@ -39,10 +46,11 @@ def test_budget_lists_every_agent() -> None:
 
 @pytest.mark.parametrize("name", sorted(BUDGET))
 def test_learner_finds_config_a_optimum(name: str) -> None:
-    trainer = train(name, BUDGET[name])
-    assert trainer.first_optimal is not None and trainer.first_optimal <= BUDGET[name]
-    if name in ("predictive", "factored"):  # these hold it; on-policy SARSA keeps wavering
-        assert optimal_at(trainer.loop.flips, BUDGET[name]), trainer.loop.flips
+    actions, limit = BUDGET[name]
+    trainer = train(name, actions)
+    assert trainer.first_optimal is not None and trainer.first_optimal <= limit, trainer.loop.flips
+    if name in HOLDS:
+        assert optimal_at(trainer.loop.flips, actions), trainer.loop.flips
 
 
 def test_factored_model_matches_observed_transitions() -> None:
@@ -72,7 +80,9 @@ def test_factored_model_matches_observed_transitions() -> None:
 
 
 def test_factored_learns_costs_rather_than_assuming_them() -> None:
-    """A back end that charges differently is learned as it is (no formula inside)."""
+    """A back end that charges differently is learned as it is (no formula inside): every
+    cost key the model has seen holds twice eq. 9's cost, and the optimum (the same path,
+    at twice the cost) is still found."""
 
     class Doubled(LogicBoard):
         def step(self, action: int) -> tuple[State, float, bool]:
@@ -80,12 +90,22 @@ def test_factored_learns_costs_rather_than_assuming_them() -> None:
             return s, 2 * r, done
 
     agent = make_agent("factored", BOARD, 0)
+    assert isinstance(agent, FactoredAgent)
     env = Doubled(BOARD)
     trainer = Trainer(env, agent, start=START, seed=0)
     trainer.run(40)
-    s = env.reset(START)
-    _, r = agent.predict(s, 7)  # type: ignore[attr-defined]
-    assert r == -2.0
+    seen = np.flatnonzero(agent.cost_count)
+    assert len(seen) >= 8  # black and white keys, several displacements
+    n = BOARD.n_cells
+    for i in range(n):
+        for j in range(n):
+            for black in (0, 1):
+                key = (agent.key_black if black else agent.key_white)[i, j]
+                if agent.cost_count[key]:
+                    truth = BOARD.sq_dist[i, j] if black else env.v_b
+                    assert agent.cost_estimate()[key] == 2 * truth, (i, j, black)
+    # doubling every cost keeps the optimal path: scored on eq. 9 it returns -7
+    assert greedy_path(agent, BOARD, START, env.v_b).ret == -7.0
 
 
 def test_factored_scoring_greedy_paths_does_not_change_its_training() -> None:
@@ -233,3 +253,40 @@ def test_stored_trace_off_the_board_is_refused() -> None:
     arrays["trace_pairs"][0, 1] = BOARD.n_cells
     with pytest.raises(AgentStateError, match="off the board"):
         make_agent("sarsa_lambda", BOARD, 0).load_arrays(arrays)
+
+
+def test_predictive_sarsa_reading_runs_on_policy_trials_in_the_model() -> None:
+    """One simulated episode x -a-> y -b-> end is exactly two SARSA(lambda) updates."""
+    board = Board.from_spec("BB")
+    agent = make_agent(
+        "predictive", board, 0, virtual_update="sarsa", virtual_episodes=1, epsilon=0.0
+    )
+    assert isinstance(agent, PredictiveAgent)
+    x, y = agent.index(State(0, 0b10)), agent.index(State(1, 0b10))
+    end = agent.index(State(0, 0b00))
+    agent.model = {x: {1: (y, -3.0, False)}, y: {0: (end, -2.0, True)}}
+    q = agent.q.q  # type: ignore[attr-defined]
+    q_xa, q_yb = q[x, 1], q[y, 0]
+    agent.simulate_trials(x)
+    alpha, lam = agent.alpha, agent.lam
+    d1 = -3.0 + q_yb - q_xa
+    d2 = -2.0 - q_yb
+    assert q[y, 0] == pytest.approx(q_yb + alpha * d2)
+    assert q[x, 1] == pytest.approx(q_xa + alpha * d1 + alpha * d2 * lam)
+    assert agent.virtual_steps == 2
+
+
+def test_predictive_virtual_update_is_checked_and_stored() -> None:
+    with pytest.raises(ValueError, match="virtual_update must be one of max, sarsa"):
+        make_agent("predictive", BOARD, 0, virtual_update="tree")
+    a = make_agent("predictive", BOARD, 3, virtual_update="sarsa")
+    trainer = Trainer(LogicBoard(BOARD), a, start=START, seed=3)
+    trainer.run(150)
+    assert a.virtual_steps > 150  # type: ignore[attr-defined]
+    b = make_agent("predictive", BOARD, 3, virtual_update="sarsa")
+    b.load_arrays({k: v.copy() for k, v in a.state_arrays().items()})
+    loop_b = type(trainer.loop).from_arrays(trainer.loop.to_arrays())
+    Trainer(LogicBoard(BOARD), b, start=START, loop=loop_b).run(300)
+    trainer.run(300)
+    for key, value in a.state_arrays().items():
+        np.testing.assert_array_equal(value, b.state_arrays()[key], err_msg=key)

@@ -37,11 +37,34 @@ def test_state_index_round_trip() -> None:
     assert board.state_index(State(6, 0b10011001)) == 6 * 256 + 0b10011001
 
 
+# Chi-square over 185 degrees of freedom (186 valid states of a 3 x 2 board): mean 185, sd
+# 19.2; 292 is its 1 - 1e-6 quantile (Wilson-Hilferty), so a uniform sampler fails this
+# test about once in a million runs.
+CHI2_LIMIT_185 = 292.0
+
+
+def chi_square(counts: Counter, cells: set, draws: int) -> float:
+    expected = draws / len(cells)
+    return sum((counts.get(s, 0) - expected) ** 2 / expected for s in cells)
+
+
 def test_random_start_is_uniform_over_valid_states() -> None:
     board = Board(3, 2)
     valid = set(valid_start_states(board))
     assert len(valid) == 6 * 31
     rng = random.Random(0)
-    counts = Counter(random_start(board, rng) for _ in range(186 * 60))
+    draws = 186 * 200
+    counts = Counter(random_start(board, rng) for _ in range(draws))
     assert set(counts) == valid
-    assert max(counts.values()) < 3 * min(counts.values())
+    assert chi_square(counts, valid, draws) < CHI2_LIMIT_185
+
+
+def test_the_uniformity_check_rejects_a_sampler_biased_2_5x() -> None:
+    """The statistic above catches one state drawn 2.5x as often as the others."""
+    board = Board(3, 2)
+    valid = sorted(valid_start_states(board))
+    weights = [2.5] + [1.0] * (len(valid) - 1)
+    rng = random.Random(0)
+    draws = 186 * 200
+    counts = Counter(rng.choices(valid, weights, k=draws))
+    assert chi_square(counts, set(valid), draws) > CHI2_LIMIT_185

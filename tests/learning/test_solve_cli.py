@@ -29,7 +29,28 @@ def test_json_fields_on_config_a(capsys: pytest.CaptureFixture[str], method: str
     assert math.isclose(summary["length"], 1 + 3 * math.sqrt(2))
     assert summary["n_s"] == 1.0
     assert math.isclose(summary["l_t"], 3 * math.sqrt(2) / 4)
-    assert summary["time_ms"] > 0
+
+
+@pytest.mark.parametrize(("method", "solver"), [("exact", "optimal_order"), ("aco", "aco_solve")])
+def test_time_ms_is_the_solver_time(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, method: str, solver: str
+) -> None:
+    """A solver made 80 ms slower shows up in time_ms, and time_ms never exceeds the call."""
+    import time
+
+    from minarm_mj.commands import solve
+
+    real = getattr(solve, solver)
+
+    def slow(*args: object, **kwargs: object) -> object:
+        time.sleep(0.08)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(solve, solver, slow)
+    t0 = time.perf_counter()
+    summary = solve_json(capsys, "--method", method)
+    wall_ms = (time.perf_counter() - t0) * 1e3
+    assert 80 <= summary["time_ms"] <= wall_ms
 
 
 def test_length_objective_and_start_first(capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,0 +1,233 @@
+"""Task variants: what a real action costs and where it lands.
+
+TASK.md's task is the default: a move onto a black cell costs the squared step (eq. 9), one
+onto a white cell costs `v_b`, and the pointer lands where it was sent. Two variants change
+that, each a `Task` field:
+- `cost`: any positive n x n table, cost[i, j] = a move from cell i onto black cell j (a user's
+  CSV file, `read_cost_table`, or the arm's own move times, `minarm_mj.arm_time`); white
+  targets still cost `v_b`. The diagonal is never charged (the pointer's cell is white).
+- `slip`: with probability `slip` a real action lands on a uniformly drawn 4-neighbour of the
+  target that lies on the board instead of on the target (a missed touch). The move is scored
+  like any move onto the cell it landed on, and that cell is the one recoloured.
+A learner is never handed a `Task`: environments use it to answer real actions, solvers and
+the training loop's optimum checks use it to know the truth.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field, replace
+from functools import cache, cached_property
+from pathlib import Path
+
+import numpy as np
+
+from learning.board import Board
+from learning.reward import default_v_b
+
+COST_SOURCES = ("eq9", "table", "arm-time")
+
+
+class CostTableError(ValueError):
+    """A cost table (file or array) that does not fit the board or holds bad numbers."""
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """Costs and landing rule of one board geometry; build it with `Task.make`."""
+
+    board: Board  # the geometry; its colouring is not part of the task
+    v_b: float
+    cost: np.ndarray  # (n, n) cost of a move i -> j onto a black cell; diagonal 0
+    slip: float = 0.0
+    cost_source: str = "eq9"
+    _cache: dict = field(default_factory=dict, repr=False)  # solver results, per task
+
+    @classmethod
+    def default(cls, board: Board, v_b: float | None = None) -> Task:
+        """TASK.md's task, one shared instance per geometry and v_b (cheap to ask for)."""
+        return _default_task(board.rows, board.cols, None if v_b is None else float(v_b))
+
+    @classmethod
+    def make(
+        cls,
+        board: Board,
+        v_b: float | None = None,
+        *,
+        cost: np.ndarray | None = None,
+        slip: float = 0.0,
+        cost_source: str | None = None,
+    ) -> Task:
+        """Eq. 9 unless `cost` is given; `v_b` defaults to `default_v_b(board)`."""
+        v_b = default_v_b(board) if v_b is None else float(v_b)
+        if not (math.isfinite(v_b) and v_b >= 0):
+            raise ValueError(f"v_b must be finite and >= 0, got {v_b}")
+        if isinstance(slip, bool) or not isinstance(slip, int | float):
+            raise ValueError(f"slip must be a probability, got {slip!r}")
+        if not 0.0 <= slip < 1.0:
+            raise ValueError(f"slip must lie in [0, 1), got {slip}")
+        if cost is None:
+            table = board.sq_dist.copy()
+            source = cost_source or "eq9"
+        else:
+            table = check_cost_table(cost, board)
+            source = cost_source or "table"
+        if source not in COST_SOURCES:
+            raise ValueError(f"cost source must be one of {', '.join(COST_SOURCES)}")
+        table.setflags(write=False)
+        return cls(board, v_b, table, float(slip), source)
+
+    @property
+    def n_cells(self) -> int:
+        return self.board.n_cells
+
+    @property
+    def is_default(self) -> bool:
+        """TASK.md's task: eq. 9 costs and moves that land where they are sent."""
+        return self.cost_source == "eq9" and self.slip == 0.0
+
+    @property
+    def deterministic(self) -> bool:
+        return self.slip == 0.0
+
+    def without_slip(self) -> Task:
+        """The same costs with every move landing where it was sent."""
+        return self if self.slip == 0.0 else replace(self, slip=0.0, _cache={})
+
+    @cached_property
+    def cost_rows(self) -> list[list[float]]:
+        """`cost` as Python lists: indexing numpy per step costs more than a logic step."""
+        return self.cost.tolist()
+
+    def white_detours_pay(self) -> bool:
+        """Whether hopping over a white cell can beat a direct move (then Held-Karp over the
+        black cells alone is not the optimum): v_b + cheapest move < dearest move."""
+        off = ~np.eye(self.n_cells, dtype=bool)
+        if not off.any():
+            return False
+        return bool(self.v_b + self.cost[off].min() < self.cost[off].max())
+
+    @cached_property
+    def neighbours(self) -> tuple[tuple[int, ...], ...]:
+        """Per cell, its 4-neighbours on the board (up, down, left, right)."""
+        rows, cols = self.board.rows, self.board.cols
+        out = []
+        for cell in range(self.n_cells):
+            r, c = divmod(cell, cols)
+            near = [(r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)]
+            out.append(tuple(i * cols + j for i, j in near if 0 <= i < rows and 0 <= j < cols))
+        return tuple(out)
+
+    @cached_property
+    def landing(self) -> np.ndarray:
+        """(n, n) probabilities: landing[a, b] = P(the pointer lands on b | sent to a)."""
+        n = self.n_cells
+        w = np.zeros((n, n))
+        for a, near in enumerate(self.neighbours):
+            if near:
+                w[a, a] = 1.0 - self.slip
+                w[a, list(near)] = self.slip / len(near)
+            else:  # a 1 x 1 board: nowhere to slip to
+                w[a, a] = 1.0
+        w.setflags(write=False)
+        return w
+
+    def landed(self, action: int, rng: random.Random) -> int:
+        """The cell a real action sent to `action` lands on (draws only when slip > 0)."""
+        if self.slip == 0.0 or rng.random() >= self.slip:
+            return action
+        near = self.neighbours[action]
+        return near[rng.randrange(len(near))] if near else action
+
+    def describe(self) -> dict[str, object]:
+        """The task as JSON-able fields (the table itself goes to a CSV file)."""
+        return {"cost": self.cost_source, "slip": self.slip, "v_b": self.v_b}
+
+
+@cache
+def _default_task(rows: int, cols: int, v_b: float | None) -> Task:
+    return Task.make(Board(rows, cols), v_b)
+
+
+def check_cost_table(cost: np.ndarray, board: Board, name: str = "cost table") -> np.ndarray:
+    """A copy of `cost` as an (n, n) float table with a zero diagonal, or a one-line error."""
+    n = board.n_cells
+    try:
+        table = np.array(cost, dtype=float)
+    except (TypeError, ValueError):
+        raise CostTableError(f"{name}: not a table of numbers") from None
+    if table.shape != (n, n):
+        raise CostTableError(
+            f"{name}: must be {n} x {n} for a {board.rows}x{board.cols} board "
+            f"(n = rows*cols), got shape {'x'.join(map(str, table.shape))}"
+        )
+    off = ~np.eye(n, dtype=bool)
+    if not np.all(np.isfinite(table[off])):
+        i, j = np.argwhere(~np.isfinite(table) & off)[0]
+        raise CostTableError(f"{name}: entry ({i}, {j}) is not finite: {table[i, j]}")
+    if np.any(table[off] <= 0):
+        i, j = np.argwhere((table <= 0) & off)[0]
+        raise CostTableError(f"{name}: entry ({i}, {j}) must be positive, got {table[i, j]}")
+    np.fill_diagonal(table, 0.0)
+    return table
+
+
+def parse_cost_table(text: str, board: Board, name: str = "cost table") -> np.ndarray:
+    """Plain CSV: n lines of n numbers, no header; line = from cell, column = to cell."""
+    lines = [line for line in text.splitlines() if line.strip()]
+    n = board.n_cells
+    if len(lines) != n:
+        raise CostTableError(
+            f"{name}: expected {n} lines (n = rows*cols for a {board.rows}x{board.cols} "
+            f"board), got {len(lines)}"
+        )
+    rows = []
+    for i, line in enumerate(lines):
+        fields = [f.strip() for f in line.split(",")]
+        if len(fields) != n:
+            raise CostTableError(f"{name}: line {i + 1} has {len(fields)} numbers, expected {n}")
+        try:
+            rows.append([float(f) for f in fields])
+        except ValueError:
+            bad = next(f for f in fields if not _is_number(f))
+            raise CostTableError(f"{name}: line {i + 1}: {bad!r} is not a number") from None
+    return check_cost_table(np.array(rows), board, name)
+
+
+def read_cost_table(path: Path, board: Board) -> np.ndarray:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise CostTableError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CostTableError(f"{path}: not readable ({exc})") from None
+    return parse_cost_table(text, board, str(path))
+
+
+def format_cost_table(cost: np.ndarray) -> str:
+    """The CSV text `parse_cost_table` reads back bit for bit (floats written with repr)."""
+    return "".join(",".join(repr(float(x)) for x in row) + "\n" for row in np.asarray(cost))
+
+
+def random_cost_table(
+    board: Board, rng: np.random.Generator, low: float = 1.0, high: float = 10.0
+) -> np.ndarray:
+    """Position-dependent costs drawn uniformly in [low, high): no structure to find."""
+    return check_cost_table(rng.uniform(low, high, (board.n_cells, board.n_cells)), board)
+
+
+def scaled_to_eq9(table: np.ndarray, board: Board) -> np.ndarray:
+    """`table` scaled so its mean over moves between distinct cells equals eq. 9's."""
+    off = ~np.eye(board.n_cells, dtype=bool)
+    table = check_cost_table(table, board)
+    return table * (board.sq_dist[off].mean() / table[off].mean())
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
