@@ -9,6 +9,9 @@ from the action. With the touched cell `t` and the pointer's previous cell `p`:
 - a wrong cell is scored like any touch of that cell (the learner sees (s, a) -> t);
 - a miss (no cell touched): the state does not change (the pointer still counts as being
   on p, nothing is recoloured) and the move costs -v_b, like any wasted move.
+With a `task` (`learning.task`), black touches cost its table instead, and with slip P the
+commanded target is perturbed before the move exactly as on the logic board (a uniformly
+drawn 4-neighbour with probability P); what was touched still decides the state.
 `reset` is free, as on the paper's robot: the arm is put at rest above the start cell with
 a full physics reset, so every episode is bitwise reproducible from its start state.
 
@@ -18,7 +21,7 @@ back end, with `render_mode="rgb_array"`; registered as "minarm/ArmCheckerboard-
 
 from __future__ import annotations
 
-import math
+import random
 from collections.abc import Callable
 from typing import Any
 
@@ -27,7 +30,7 @@ import numpy as np
 
 from learning.board import Board, BoardSpecError, State
 from learning.env import BoardEnv
-from learning.reward import default_v_b
+from learning.task import Task
 from minarm_mj.render import make_renderer, render_rgb
 from minarm_mj.scene import BoardLayout, Scene, build_scene
 from minarm_mj.simulator import DEFAULT_CONTROL_HZ, DEFAULT_MOVE_TIME, CellMove, Simulator, Tick
@@ -48,11 +51,22 @@ class ArmEnv:
         move_time: float = DEFAULT_MOVE_TIME,
         control_hz: float = DEFAULT_CONTROL_HZ,
         on_move: MoveCallback | None = None,
+        task: Task | None = None,
+        seed: int = 0,
     ) -> None:
         self.board = board
-        self.v_b = default_v_b(board) if v_b is None else float(v_b)
-        if not (math.isfinite(self.v_b) and self.v_b >= 0):
-            raise ValueError(f"v_b must be >= 0, got {self.v_b}")
+        if task is None:
+            task = Task.default(board, v_b)
+        elif v_b is not None and float(v_b) != task.v_b:
+            raise ValueError(f"v_b {v_b} differs from the task's {task.v_b}")
+        if (task.board.rows, task.board.cols) != (board.rows, board.cols):
+            raise BoardSpecError(
+                f"the task is for a {task.board.rows}x{task.board.cols} board, "
+                f"the arm's {board.rows}x{board.cols}"
+            )
+        self.task = task
+        self.v_b = task.v_b
+        self.rng = random.Random(seed) if task.slip > 0 else None  # slip draws only
         if scene is None:
             scene = build_scene(BoardLayout(board.rows, board.cols))
         if (scene.layout.rows, scene.layout.cols) != (board.rows, board.cols):
@@ -64,7 +78,7 @@ class ArmEnv:
         self.sim = Simulator(scene, control_hz=control_hz, move_time=move_time)
         self.on_move = on_move
         self.on_tick: Tick | None = None  # runs every control period (video frames)
-        self._sq = board.sq_dist.tolist()
+        self._sq = task.cost_rows
         self._n = board.n_cells
         self.state = board.reset(0)
         self.last_move: CellMove | None = None
@@ -85,7 +99,8 @@ class ArmEnv:
     def step(self, action: int) -> tuple[State, float, bool]:
         if not 0 <= action < self._n:
             raise ValueError(f"action {action} is not a cell of the board")
-        move = self.sim.execute_cell(action, on_tick=self.on_tick)
+        target = action if self.rng is None else self.task.landed(action, self.rng)
+        move = self.sim.execute_cell(target, on_tick=self.on_tick)
         self.last_move = move
         self.sim_time += move.move_time
         p, black = self.state

@@ -42,8 +42,13 @@ up to `FULL_BOARD_CELLS` cells are solved over the full board at once.
 
 Exploration: a real action goes to the plan's target when that move's class is unknown;
 otherwise to the unknown-class move from here that the optimistic model values most, if
-there is one; otherwise to the plan's target. Each such step teaches a class, so this costs
-at most one real action per class; the greedy policy (what is scored) is always the plan.
+there is one. Each such step teaches a class, so this costs at most one real action per
+class. With nothing unknown at hand it tests the generalisation: if some move from here
+was never tried itself (only predicted from its class) and would beat the plan were it as
+cheap as the cheapest cost seen for its colour, it tries the best such move. An exception
+to a coarse hypothesis that the plan avoids (a move predicted dearer than it is) is found
+that way instead of locking the learner out of the optimum, while moves that could not
+change the plan are never spent on. The greedy policy (what is scored) is always the plan.
 """
 
 from __future__ import annotations
@@ -143,11 +148,12 @@ class StructureAgent(Agent):
                     continue  # contradicted
                 count = np.bincount(key.ravel(), self.count[colour].ravel(), n_classes)
                 total = np.bincount(key.ravel(), self.total[colour].ravel(), n_classes)
+                # a class that saw one cost predicts exactly it (a mean would drift by
+                # round-off with every repeat, and each drift would look like a new model)
+                mean = np.where(high == low, low, total / np.maximum(count, 1))
                 known = count[key] > 0
                 self.known[colour] = known
-                self.estimate[colour] = np.where(
-                    known, total[key] / np.maximum(count[key], 1), self.optimistic_cost
-                )
+                self.estimate[colour] = np.where(known, mean[key], self.optimistic_cost)
                 self.cost_level.append(name)
                 break
         self.transition_level, self.slip_estimate, self.landing_model = self._fit_landing()
@@ -266,24 +272,28 @@ class StructureAgent(Agent):
             raise ValueError("no black cell left: the episode is over")
         return self.solution(state.black).action(state)
 
-    def q_values(self, state: State) -> np.ndarray:
+    def q_values(self, state: State, cost: np.ndarray | None = None) -> np.ndarray:
         """Expected return of sending the pointer to each cell, then acting greedily, on the
-        (optimistic) model."""
+        (optimistic) model; `cost` (white, black), if given, replaces the model's cost of
+        the first move from here."""
         solved = self.solution(state.black)
         m = solved.submask(state.black)
         assert m is not None
         p = state.position
+        first = self.estimate[:, p, :] if cost is None else cost
         gain = np.empty(self.board.n_cells)
         for b in range(self.board.n_cells):
             if state.black >> b & 1:
                 after = m ^ (1 << solved.targets.index(b))
-                gain[b] = -self.estimate[BLACK, p, b] + solved.values[b, after]
+                gain[b] = -first[BLACK, b] + solved.values[b, after]
             else:
-                gain[b] = -self.estimate[WHITE, p, b] + solved.values[b, m]
+                gain[b] = -first[WHITE, b] + solved.values[b, m]
         return self.landing_model @ gain
 
     def act(self, state: State, greedy: bool = False) -> int:
-        """The plan's target, unless it knows that move and an unknown class is at hand."""
+        """The plan's target, unless it teaches nothing and a move that does is at hand:
+        first a move of an unknown class, then a move only predicted from its class that
+        could beat the plan at the cheapest cost seen for its colour."""
         action = self.greedy_action(state)
         if greedy:
             return action
@@ -291,10 +301,20 @@ class StructureAgent(Agent):
         cells = np.arange(self.board.n_cells)
         colours = (state.black >> cells) & 1
         unknown = ~self.known[colours, p, cells]
-        if not unknown.any() or unknown[action]:
+        if unknown.any():
+            if unknown[action]:
+                return action
+            return int(np.where(unknown, self.q_values(state), -np.inf).argmax())
+        untried = self.count[colours, p, cells] == 0
+        if not untried.any() or untried[action]:
             return action
-        q = np.where(unknown, self.q_values(state), -np.inf)
-        return int(q.argmax())
+        seen = self.count > 0
+        cheapest = [self.low[c][seen[c]].min(initial=self.optimistic_cost) for c in (0, 1)]
+        cheap = np.tile(np.array(cheapest)[:, None], (1, len(cells)))
+        plan = self.q_values(state)[action]
+        hope = np.where(untried, self.q_values(state, cheap), -np.inf)
+        best = int(hope.argmax())
+        return best if hope[best] > plan + 1e-9 * (1.0 + abs(plan)) else action
 
     # --- storage -------------------------------------------------------------------------
 

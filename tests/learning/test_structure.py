@@ -158,3 +158,18 @@ def test_stored_arrays_that_disagree_are_refused() -> None:
     arrays["landed"][0, 0] += 1
     with pytest.raises(AgentStateError, match="agree"):
         fresh().load_arrays(arrays)
+
+
+def test_an_exception_the_coarse_plan_avoids_is_tested_and_found() -> None:
+    """Costs depend on the landed cell only, except that 0 -> 4 is far cheaper than the
+    class of cell 4 says: the coarse plan never needs that move, so only testing the
+    generalisation finds it (and with it the optimum, 17.5 instead of 22)."""
+    cost = np.tile(np.arange(2.0, 10.0), (8, 1))
+    cost[0, 4] = 1.5
+    task = Task.make(BOARD, cost=cost)
+    agent = fresh()
+    trainer = Trainer(LogicBoard(BOARD, task=task), agent, start=START, check_start=START)
+    trainer.run(100)
+    assert trainer.optimum == -17.5
+    assert agent.hypotheses()["cost_black"] == "move" and agent.known[1, 0, 4]
+    assert optimal_at(trainer.loop.flips, 100)
