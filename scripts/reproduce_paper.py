@@ -4,13 +4,16 @@ Protocol (a), config A: every learner over many seeds; the greedy path from the 
 scored after every real action (first optimal, first held for 500, share optimal at K) and
 the behaviour's n_s and l_t are averaged over the last 20 episodes (mu_20, Figs. 10-12).
 Protocol (b), 4 x 2 random starts: the share of all 1016 start states whose greedy path is
-optimal after K real actions. Beyond the paper: the factored learner on 5 x 5 boards with 10
-black cells. Also the sarsa throughput on the logic back end.
+optimal after K real actions. The predictive learner runs under both readings of its virtual
+agent (`virtual_update` "max", the default, and "sarsa"; see learning/agents/predictive.py).
+Beyond the paper: the factored and structure learners on 5 x 5 boards with 10 black cells.
+Also the sarsa throughput on the logic back end.
 
 Prints one JSON document on stdout (also written to OUT/paper.json), a short table and
 progress on stderr, and PNG figures in OUT. Timings depend on the machine's load.
 
     .venv/bin/python scripts/reproduce_paper.py [--quick] [--seeds N] [--out DIR]
+        [--figure-dpi DPI]
 """
 
 from __future__ import annotations
@@ -41,6 +44,13 @@ from learning.training import (
     optimal_at,
 )
 
+# (label in the report, agent, parameters): every learner with its defaults, and the
+# predictive learner's second reading of the virtual agent.
+LEARNERS: dict[str, tuple[str, dict[str, Any]]] = {
+    **{name: (name, {}) for name in AGENTS},
+    "predictive_sarsa": ("predictive", {"virtual_update": "sarsa"}),
+}
+MODEL_BASED = ("factored", "structure")  # cheap to score after every change of the model
 CHECK_K = (250, 500, 1000, 2000)
 B_K = (10, 20, 30, 50, 100, 250, 500, 1000, 2000)
 GRID_STEP = 10
@@ -59,9 +69,14 @@ def mu20_at(records: list[EpisodeRecord], field: str, ks: np.ndarray) -> np.ndar
     return np.where(i >= 0, mu[np.maximum(i, 0)], np.nan)
 
 
+def learner(label: str, board: Board, seed: int) -> Any:
+    name, params = LEARNERS[label]
+    return make_agent(name, board, seed, **params)
+
+
 def protocol_a(job: tuple[str, int, int]) -> dict[str, Any]:
     name, seed, actions = job
-    agent = make_agent(name, CONFIG_A, seed)
+    agent = learner(name, CONFIG_A, seed)
     q_before = agent.q_matrix() if seed == 0 else None
     records: list[EpisodeRecord] = []
     trainer = Trainer(
@@ -95,15 +110,15 @@ def protocol_a(job: tuple[str, int, int]) -> dict[str, Any]:
 
 
 def protocol_b(job: tuple[str, int, int]) -> dict[str, Any]:
-    """Share optimal at the K of B_K; the factored learner is checked after every change."""
+    """Share optimal at the K of B_K; model-based learners are checked after every change."""
     name, seed, actions = job
     board = Board(4, 2)
-    agent = make_agent(name, board, seed)
+    agent = learner(name, board, seed)
     trainer = Trainer(LogicBoard(board), agent, start=None, seed=seed)
     v_b = trainer.v_b
     at: dict[int, float] = {}
     first_full = None
-    if name == "factored":
+    if name in MODEL_BASED:
         last, frac = None, 0.0
         for k in range(1, actions + 1):
             trainer.run(k)
@@ -125,18 +140,20 @@ def protocol_b(job: tuple[str, int, int]) -> dict[str, Any]:
     return {"agent": name, "seed": seed, "fraction_at": at, "first_full": first_full}
 
 
-def five_by_five(seed: int) -> dict[str, Any]:
-    """Factored learner, 5 x 5 board, 10 black cells placed at random, start off them."""
+def five_by_five(job: tuple[str, int]) -> dict[str, Any]:
+    """A model-based learner, 5 x 5 board, 10 black cells placed at random, start off them."""
+    name, seed = job
     rng = random.Random(seed)
     cells = rng.sample(range(25), 11)
     board = Board(5, 5, sum(1 << c for c in cells[1:]))
     start = State(cells[0], board.black)
-    agent = make_agent("factored", board, seed)
+    agent = make_agent(name, board, seed)
     trainer = Trainer(LogicBoard(board), agent, start=start, seed=seed, check_start=start)
     trainer.run(100)
     first_100 = trainer.loop.compute_s / 100
     trainer.run(300)
     return {
+        "agent": name,
         "seed": seed,
         "board": board.spec(),
         "start": list(board.rc(start.position)),
@@ -176,10 +193,12 @@ def stats(values: list[float | None]) -> dict[str, Any]:
     }
 
 
-def summarise_a(results: list[dict[str, Any]], actions: int) -> dict[str, Any]:
+def summarise_a(
+    results: list[dict[str, Any]], actions: int, labels: list[str] | None = None
+) -> dict[str, Any]:
     grid = np.arange(0, actions + 1, GRID_STEP)
     table: dict[str, Any] = {}
-    for name in AGENTS:
+    for name in labels or list(LEARNERS):
         rs = [r for r in results if r["agent"] == name]
         l_t = np.array([r["mu20_l_t"] for r in rs])
         n_s = np.array([r["mu20_n_s"] for r in rs])
@@ -205,7 +224,48 @@ def summarise_a(results: list[dict[str, Any]], actions: int) -> dict[str, Any]:
     return table
 
 
-def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict) -> list[str]:
+def summarise_b(
+    results: list[dict[str, Any]], actions: int, labels: list[str] | None = None
+) -> dict[str, Any]:
+    table: dict[str, Any] = {}
+    for name in labels or list(LEARNERS):
+        rs = [r for r in results if r["agent"] == name]
+        table[name] = {
+            "share_optimal_at": {
+                k: {
+                    "median": float(np.median([r["fraction_at"][k] for r in rs])),
+                    "min": float(np.min([r["fraction_at"][k] for r in rs])),
+                }
+                for k in B_K
+                if k <= actions
+            },
+        }
+        if name in MODEL_BASED:
+            table[name]["first_all_optimal"] = stats([r["first_full"] for r in rs])
+            table[name]["first_all_optimal_list"] = sorted(
+                r["first_full"] if r["first_full"] is not None else -1 for r in rs
+            )
+    return table
+
+
+def summarise_5x5(results: list[dict[str, Any]], name: str) -> dict[str, Any]:
+    rs = [r for r in results if r["agent"] == name]
+    return {
+        "first_optimal": stats([r["first_optimal"] for r in rs]),
+        "first_optimal_list": sorted(r["first_optimal"] or -1 for r in rs),
+        "share_optimal_at_300": float(np.mean([r["optimal_at_300"] for r in rs])),
+        "compute_ms_per_action_first_100_median": float(
+            np.median([r["compute_ms_per_action_first_100"] for r in rs])
+        ),
+        "compute_ms_per_action_first_100_max": float(
+            np.max([r["compute_ms_per_action_first_100"] for r in rs])
+        ),
+    }
+
+
+def figures(
+    out: Path, results: list[dict[str, Any]], actions: int, aco: dict, dpi: int
+) -> list[str]:
     from learning.plots import indexes_figure, pyplot, q_figure, save_figure
 
     plt = pyplot()
@@ -214,7 +274,7 @@ def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict) -
     written = []
 
     def save(fig: Any, name: str) -> None:
-        save_figure(fig, out / name)
+        save_figure(fig, out / name, dpi)
         written.append(name)
 
     ep = np.array(by[("predictive", 0)]["episodes"])
@@ -226,11 +286,15 @@ def figures(out: Path, results: list[dict[str, Any]], actions: int, aco: dict) -
         ("fig12_l_t.png", "mu20_l_t", "l_t"),
     ):
         fig, ax = plt.subplots(figsize=(7, 4))
-        for name, style in (("sarsa_lambda", "--"), ("predictive", "-")):
+        for name, style in (
+            ("sarsa_lambda", "--"),
+            ("predictive", "-"),
+            ("predictive_sarsa", "-."),
+        ):
             with warnings.catch_warnings():  # no episode has ended yet at the first points
                 warnings.simplefilter("ignore", RuntimeWarning)
                 curve = np.nanmean([r[key] for r in results if r["agent"] == name], axis=0)
-            ax.plot(grid, curve, style, label=f"{name} (mean mu_20 over seeds)")
+            ax.plot(grid, curve, style, label=f"{name} (mean mu_20 over seeds)", lw=1.2)
         if key == "mu20_l_t":
             ax.axhline(aco["l_t_median"], ls=":", color="k", label="ACO")
         ax.set_xlabel("real actions")
@@ -255,17 +319,19 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, help="seeds per learner (default 30, quick 5)")
     parser.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder")
     parser.add_argument("--workers", type=int, default=2, help="processes (spawn)")
+    parser.add_argument("--figure-dpi", type=int, default=120, help="PNG resolution")
     args = parser.parse_args()
     seeds = args.seeds or (5 if args.quick else 30)
     actions = 1000 if args.quick else 2000
     args.out.mkdir(parents=True, exist_ok=True)
+    labels = list(LEARNERS)
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    jobs_a = [(name, seed, actions) for name in AGENTS for seed in range(seeds)]
-    jobs_b = [(name, seed, actions) for name in AGENTS for seed in range(seeds)]
+    jobs_a = [(name, seed, actions) for name in labels for seed in range(seeds)]
+    jobs_b = [(name, seed, actions) for name in labels for seed in range(seeds)]
     with mp.get_context("spawn").Pool(args.workers) as pool:
         results_a = []
         for i, r in enumerate(pool.imap_unordered(protocol_a, jobs_a), 1):
@@ -277,57 +343,30 @@ def main() -> int:
             results_b.append(r)
             if i % seeds == 0:
                 log(f"protocol (b): {i}/{len(jobs_b)} runs ({time.perf_counter() - t0:.0f} s)")
-        results_5 = pool.map(five_by_five, range(seeds))
-        log(f"5x5 factored: {seeds} runs ({time.perf_counter() - t0:.0f} s)")
+        results_5 = pool.map(five_by_five, [(n, s) for n in MODEL_BASED for s in range(seeds)])
+        log(f"5x5 factored and structure: {seeds} runs each ({time.perf_counter() - t0:.0f} s)")
     speed = [sarsa_speed() for _ in range(3)]
     aco = aco_line(seeds)
-    table_b = {}
-    for name in AGENTS:
-        rs = [r for r in results_b if r["agent"] == name]
-        table_b[name] = {
-            "share_optimal_at": {
-                k: {
-                    "median": float(np.median([r["fraction_at"][k] for r in rs])),
-                    "min": float(np.min([r["fraction_at"][k] for r in rs])),
-                }
-                for k in B_K
-                if k <= actions
-            },
-        }
-        if name == "factored":
-            table_b[name]["first_all_optimal"] = stats([r["first_full"] for r in rs])
-            table_b[name]["first_all_optimal_list"] = sorted(
-                r["first_full"] if r["first_full"] is not None else -1 for r in rs
-            )
     report = {
         "seeds": seeds,
         "actions": actions,
-        "protocol_a_config_A": summarise_a(results_a, actions),
-        "protocol_b_4x2_random_starts": table_b,
-        "factored_5x5_10_black": {
-            "first_optimal": stats([r["first_optimal"] for r in results_5]),
-            "first_optimal_list": sorted(r["first_optimal"] or -1 for r in results_5),
-            "share_optimal_at_300": float(np.mean([r["optimal_at_300"] for r in results_5])),
-            "compute_ms_per_action_first_100_median": float(
-                np.median([r["compute_ms_per_action_first_100"] for r in results_5])
-            ),
-            "compute_ms_per_action_first_100_max": float(
-                np.max([r["compute_ms_per_action_first_100"] for r in results_5])
-            ),
-        },
+        "protocol_a_config_A": summarise_a(results_a, actions, labels),
+        "protocol_b_4x2_random_starts": summarise_b(results_b, actions, labels),
+        "factored_5x5_10_black": summarise_5x5(results_5, "factored"),
+        "structure_5x5_10_black": summarise_5x5(results_5, "structure"),
         "sarsa_real_actions_per_s_4x2": {"median_of_3": float(np.median(speed)), "runs": speed},
         "aco_config_A": aco,
-        "figures": figures(args.out, results_a, actions, aco),
+        "figures": figures(args.out, results_a, actions, aco, args.figure_dpi),
         "wall_s": time.perf_counter() - t0,
     }
     write_json(args.out / "paper.json", report)
     print(json.dumps(report))
     a = report["protocol_a_config_A"]
-    log(f"{'agent':13s} {'first':>6s} {'held':>6s} {'@1000':>6s}  mu20 l_t @250/500/1000 (mean)")
+    log(f"{'agent':17s} {'first':>6s} {'held':>6s} {'@1000':>6s}  mu20 l_t @250/500/1000 (mean)")
     for name, row in a.items():
         mu = row["mu20_l_t_at"]
         log(
-            f"{name:13s} {row['first_optimal']['median'] or -1:6.0f} "
+            f"{name:17s} {row['first_optimal']['median'] or -1:6.0f} "
             f"{row['first_stable_500']['median'] or -1:6.0f} "
             f"{row['share_optimal_at'].get(1000, float('nan')):6.2f}  "
             + " / ".join(f"{mu[k]['mean']:.3f}" for k in mu)

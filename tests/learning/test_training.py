@@ -125,3 +125,34 @@ def test_episode_metrics_follow_the_cells_the_pointer_landed_on() -> None:
     first = done[0]
     cells = landed[: first.steps]
     assert (first.n_s, first.l_t) == episode_metrics(BOARD, START, cells)
+
+
+class Oracle:
+    """An agent that acts by a value-iteration policy (for scoring tests)."""
+
+    version = 0
+
+    def __init__(self, board: Board, policy) -> None:  # type: ignore[no-untyped-def]
+        self.board, self.policy = board, policy
+
+    def greedy_action(self, state):  # type: ignore[no-untyped-def]
+        return int(self.policy[self.board.state_index(state)])
+
+
+def test_slipping_task_is_scored_by_the_greedy_policy_s_expected_return() -> None:
+    """On slip 0.05 the stochastic optimum scores every start state optimal; the policy
+    that is optimal when moves land where sent is not optimal everywhere any more."""
+    from learning.task import Task
+    from learning.value_iteration import value_iteration
+
+    board = Board(4, 2)
+    task = Task.make(board, slip=0.05)
+    stochastic = Oracle(board, value_iteration(board, task=task).policy)
+    deterministic = Oracle(board, value_iteration(board).policy)
+    assert fraction_optimal(stochastic, board, task.v_b, task) == 1.0  # type: ignore[arg-type]
+    share = fraction_optimal(deterministic, board, task.v_b, task)  # type: ignore[arg-type]
+    assert 0.5 < share < 0.9  # 0.714 measured
+    # and the trainer's check uses the same scoring
+    env = LogicBoard(BOARD, task=Task.make(BOARD, slip=0.05))
+    trainer = Trainer(env, stochastic, start=START, check_start=START)  # type: ignore[arg-type]
+    assert trainer.optimal_now and trainer.optimum < -7.0  # slips cost something
