@@ -20,11 +20,15 @@ one (its rho); TASK.md sets both, and alpha, to 0.1.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from learning.board import Board, State
 from learning.exact import Objective, as_state, objective_cost
+
+if TYPE_CHECKING:
+    from learning.task import Task
 
 # Random numbers are drawn in blocks of iterations holding about this many floats.
 _RANDOM_BLOCK = 1 << 17
@@ -182,15 +186,18 @@ def aco_solve(
     seed: int,
     objective: Objective = "return",
     params: AcsParams | None = None,
+    task: Task | None = None,
 ) -> AcoResult:
     """ACS on the black cells of one configuration; `order` holds cell indices.
 
-    `cost` is the sum of squared steps (minus the return) or the Euclidean length.
+    `cost` is the sum of squared steps (or of the task's cost table: minus the return) or
+    the Euclidean length. An asymmetric table is fine: path lengths follow the direction
+    travelled; only the pheromone stays undirected.
     """
     state = as_state(board, start)
     cells = board.black_cells(state.black)
     nodes = np.array([state.position, *cells])
-    cost = objective_cost(board, objective)[np.ix_(nodes, nodes)]
+    cost = objective_cost(board, objective, task)[np.ix_(nodes, nodes)]
     result = acs(cost, params or AcsParams(), np.random.default_rng(seed))
     return AcoResult(
         tuple(int(nodes[i]) for i in result.order), result.cost, result.iteration_found

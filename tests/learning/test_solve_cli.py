@@ -6,6 +6,8 @@ import json
 import math
 import subprocess
 import sys
+from itertools import pairwise
+from pathlib import Path
 
 import pytest
 
@@ -118,3 +120,65 @@ def test_entry_point_in_a_real_process() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["path"] == CONFIG_A_PATH
+
+
+def test_cost_table_changes_the_optimum(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """Moves cost what their landed cell says, except one cheap move 0 -> 4: the optimum
+    takes that move (17.5 instead of 22 for any other order)."""
+    import numpy as np
+
+    from learning.task import format_cost_table
+
+    table = np.tile(np.arange(2.0, 10.0), (8, 1))
+    table[0, 4] = 1.5
+    path = tmp_path / "cost.csv"
+    path.write_text(format_cost_table(table))
+    for method in ("exact", "aco"):
+        summary = solve_json(capsys, "--cost-table", str(path), "--method", method)
+        assert summary["cost"] == "table" and summary["return"] == -17.5
+        cells = [tuple(rc) for rc in summary["path"]]
+        assert cells[cells.index((0, 0)) + 1] == (2, 0)  # cell 0, then cell 4
+
+
+def test_slip_gives_the_expected_return_of_the_stochastic_optimum(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from learning.board import Board
+    from learning.task import Task
+    from learning.value_iteration import value_iteration
+
+    summary = solve_json(capsys, "--slip", "0.05")
+    board = Board.from_spec("BW/WB/BW/WB")
+    truth = value_iteration(board, task=Task.make(board, slip=0.05))
+    assert summary["expected_return"] == pytest.approx(truth.value(board, board.reset(6)))
+    assert summary["slip"] == 0.05 and summary["expected_return"] < summary["return"] == -7.0
+    assert summary["path"] == CONFIG_A_PATH  # here the stochastic optimum sends the same way
+
+
+def test_arm_time_costs_come_from_the_simulated_arm(capsys: pytest.CaptureFixture[str]) -> None:
+    from learning.board import Board
+    from minarm_mj.arm_time import arm_time_cost
+
+    summary = solve_json(capsys, "--cost", "arm-time")
+    board = Board.from_spec("BW/WB/BW/WB")
+    table = arm_time_cost(board)
+    cells = [board.index(r, c) for r, c in summary["path"]]
+    assert summary["cost"] == "arm-time"
+    assert summary["return"] == pytest.approx(-sum(table[a, b] for a, b in pairwise(cells)))
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--slip", "1"], "--slip must lie in [0, 1)"),
+        (["--slip", "0.1", "--method", "aco"], "--slip is solved exactly"),
+        (["--cost-table", "x.csv", "--cost", "arm-time"], "not both"),
+        (["--cost-table", "/nonexistent/t.csv"], "no such file"),
+    ],
+)
+def test_bad_task_options_are_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
+    assert main(["solve", "--board", "BW/WB/BW/WB", "--start", "3,0", *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
