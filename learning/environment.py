@@ -16,7 +16,7 @@ import random
 from typing import Protocol, runtime_checkable
 
 from learning.board import Board, State
-from learning.task import Task
+from learning.task import Task, task_for
 
 
 @runtime_checkable
@@ -45,15 +45,7 @@ class LogicBoard:
     def __init__(
         self, board: Board, v_b: float | None = None, *, task: Task | None = None, seed: int = 0
     ) -> None:
-        if task is None:
-            task = Task.default(board, v_b)
-        elif v_b is not None and float(v_b) != task.v_b:
-            raise ValueError(f"v_b {v_b} differs from the task's {task.v_b}")
-        if (task.board.rows, task.board.cols) != (board.rows, board.cols):
-            raise ValueError(
-                f"the task is for a {task.board.rows}x{task.board.cols} board, "
-                f"not {board.rows}x{board.cols}"
-            )
+        task = task_for(board, v_b, task)
         self.board = board
         self.task = task
         self.v_b = task.v_b

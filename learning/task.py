@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learning.board import Board
+from learning.board import Board, BoardSpecError
 from learning.reward import default_v_b
 
 COST_SOURCES = ("eq9", "table", "arm-time")
@@ -143,6 +143,21 @@ class Task:
     def describe(self) -> dict[str, object]:
         """The task as JSON-able fields (the table itself goes to a CSV file)."""
         return {"cost": self.cost_source, "slip": self.slip, "v_b": self.v_b}
+
+
+def task_for(board: Board, v_b: float | None, task: Task | None) -> Task:
+    """The task a back end on `board` answers with: `task` (an explicit `v_b` must agree
+    with it), or TASK.md's default with `v_b`."""
+    if task is None:
+        return Task.default(board, v_b)
+    if v_b is not None and float(v_b) != task.v_b:
+        raise ValueError(f"v_b {v_b} differs from the task's {task.v_b}")
+    if (task.board.rows, task.board.cols) != (board.rows, board.cols):
+        raise BoardSpecError(
+            f"the task is for a {task.board.rows}x{task.board.cols} board, "
+            f"not {board.rows}x{board.cols}"
+        )
+    return task
 
 
 @cache

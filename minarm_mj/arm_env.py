@@ -30,7 +30,7 @@ import numpy as np
 
 from learning.board import Board, BoardSpecError, State
 from learning.env import BoardEnv
-from learning.task import Task
+from learning.task import Task, task_for
 from minarm_mj.render import make_renderer, render_rgb
 from minarm_mj.scene import BoardLayout, Scene, build_scene
 from minarm_mj.simulator import DEFAULT_CONTROL_HZ, DEFAULT_MOVE_TIME, CellMove, Simulator, Tick
@@ -55,15 +55,7 @@ class ArmEnv:
         seed: int = 0,
     ) -> None:
         self.board = board
-        if task is None:
-            task = Task.default(board, v_b)
-        elif v_b is not None and float(v_b) != task.v_b:
-            raise ValueError(f"v_b {v_b} differs from the task's {task.v_b}")
-        if (task.board.rows, task.board.cols) != (board.rows, board.cols):
-            raise BoardSpecError(
-                f"the task is for a {task.board.rows}x{task.board.cols} board, "
-                f"the arm's {board.rows}x{board.cols}"
-            )
+        task = task_for(board, v_b, task)
         self.task = task
         self.v_b = task.v_b
         self.rng = random.Random(seed) if task.slip > 0 else None  # slip draws only

@@ -16,7 +16,7 @@ import numpy as np
 
 from learning.board import Board
 from learning.task import scaled_to_eq9
-from minarm_mj.scene import BoardLayout, Scene, build_scene
+from minarm_mj.scene import Scene
 from minarm_mj.simulator import DEFAULT_CONTROL_HZ, DEFAULT_MOVE_TIME, Simulator
 
 # Simulated time is a sum of physics steps; rounding to the nanosecond removes the float
@@ -61,19 +61,12 @@ def move_times(
 
 
 def arm_time_cost(
-    board: Board,
+    scene: Scene,
     *,
-    scene: Scene | None = None,
     move_time: float = DEFAULT_MOVE_TIME,
     control_hz: float = DEFAULT_CONTROL_HZ,
     on_row: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
-    """The move-time table of `board`'s geometry, scaled to eq. 9's mean."""
-    if scene is None:
-        scene = build_scene(BoardLayout(board.rows, board.cols))
-    if (scene.layout.rows, scene.layout.cols) != (board.rows, board.cols):
-        raise ValueError(
-            f"the scene's board is {scene.layout.rows}x{scene.layout.cols}, "
-            f"the task's {board.rows}x{board.cols}"
-        )
+    """The move-time table of the scene's board, scaled to eq. 9's mean."""
+    board = Board(scene.layout.rows, scene.layout.cols)
     return scaled_to_eq9(move_times(scene, move_time, control_hz, on_row), board)

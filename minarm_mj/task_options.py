@@ -83,8 +83,7 @@ def arm_time_table(
             print(file=sys.stderr)
 
     return arm_time_cost(
-        board,
-        scene=build_scene(layout),
+        build_scene(layout),
         move_time=move_time,
         control_hz=control_hz,
         on_row=progress,

@@ -158,10 +158,11 @@ def test_slip_gives_the_expected_return_of_the_stochastic_optimum(
 def test_arm_time_costs_come_from_the_simulated_arm(capsys: pytest.CaptureFixture[str]) -> None:
     from learning.board import Board
     from minarm_mj.arm_time import arm_time_cost
+    from minarm_mj.scene import BoardLayout, build_scene
 
     summary = solve_json(capsys, "--cost", "arm-time")
     board = Board.from_spec("BW/WB/BW/WB")
-    table = arm_time_cost(board)
+    table = arm_time_cost(build_scene(BoardLayout(4, 2)))
     cells = [board.index(r, c) for r, c in summary["path"]]
     assert summary["cost"] == "arm-time"
     assert summary["return"] == pytest.approx(-sum(table[a, b] for a, b in pairwise(cells)))

@@ -30,7 +30,7 @@ def test_table_is_the_time_the_arm_env_spends_on_each_move(times: np.ndarray) ->
 
 
 def test_scaled_table_has_eq9_mean_and_keeps_the_order_of_times(times: np.ndarray) -> None:
-    cost = arm_time_cost(A)
+    cost = arm_time_cost(build_scene(BoardLayout(4, 2)))
     off = ~np.eye(8, dtype=bool)
     assert cost[off].mean() == pytest.approx(A.sq_dist[off].mean())
     ratio = cost[off] / times[off]
