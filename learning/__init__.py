@@ -5,4 +5,4 @@ from gymnasium.envs.registration import register, registry
 # Registered here, by entry-point string, so `gymnasium.make("minarm/Checkerboard-v0")`
 # works after `import learning` without importing the environment module itself.
 if "minarm/Checkerboard-v0" not in registry:
-    register(id="minarm/Checkerboard-v0", entry_point="learning.env:BoardEnv")
+    register(id="minarm/Checkerboard-v0", entry_point="learning.gym_env:CheckerboardEnv")

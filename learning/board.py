@@ -15,6 +15,9 @@ import numpy as np
 
 # Dense tables are indexed by `p * 2**n + mask`; past this many cells they no longer fit.
 MAX_DENSE_CELLS = 16
+# The largest board of all: step-cost tables (and the factored learner's model) hold
+# n_cells**2 entries, ~8 MB each at this size and 14.6 TiB at 1000 x 1000.
+MAX_CELLS = 1024
 
 
 class BoardSpecError(ValueError):
@@ -39,6 +42,11 @@ class Board:
             raise BoardSpecError(
                 f"board must have at least 1 row and 1 column, got {self.rows}x{self.cols}"
             )
+        if self.n_cells > MAX_CELLS:
+            raise BoardSpecError(
+                f"a {self.rows}x{self.cols} board has {self.n_cells} cells; boards hold at most "
+                f"{MAX_CELLS} (tables over cell pairs grow as cells squared)"
+            )
         if self.black < 0 or self.black >= 1 << self.n_cells:
             raise BoardSpecError(
                 f"black mask {self.black} does not fit a {self.rows}x{self.cols} board"
@@ -52,6 +60,8 @@ class Board:
             raise BoardSpecError("empty board spec")
         rows = text.split("/")
         cols = len(rows[0])
+        if len(rows) * cols > MAX_CELLS:  # refused before parsing a huge spec
+            cls(len(rows), cols)
         mask = 0
         pos = 0
         for r, row in enumerate(rows):

@@ -3,8 +3,8 @@
 A learner never knows which environment it drives: the training loop talks to anything with
 `board`, `reset(state)` and `step(action)`. One `step` is one real action (a real arm move
 on hardware), so it is the only thing the loop counts; resets are free. The Gymnasium
-wrapper (`learning.env.BoardEnv`) sits on top of this for outside tools; training bypasses
-it because its dict observations cost more than a logic step.
+wrapper (`learning.gym_env.CheckerboardEnv`) sits on top of this for outside tools; training
+bypasses it because its dict observations cost more than a logic step.
 """
 
 from __future__ import annotations

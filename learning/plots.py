@@ -7,6 +7,7 @@ matplotlib is imported on first use with the Agg back end (no display, no GUI to
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,13 +29,24 @@ def pyplot() -> Any:
     return plt
 
 
-def indexes_figure(real_actions: np.ndarray, n_s: np.ndarray, l_t: np.ndarray, title: str) -> Any:
-    """n_s and l_t per episode (dashed) and their mu_20 against real actions (Fig. 10)."""
+def indexes_figure(
+    real_actions: Sequence[float],
+    n_s: Sequence[float],
+    l_t: Sequence[float],
+    title: str,
+    mu: tuple[Sequence[float], Sequence[float]] | None = None,
+) -> Any:
+    """n_s and l_t per episode (dashed) and their mu_20 against real actions (Fig. 10).
+
+    `mu`: the mu_20 of n_s and l_t at these points, for a sample of a longer run's
+    episodes (`learning.training.LearningCurve`); computed from the values otherwise."""
     plt = pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for ax, values, label in ((axes[0], n_s, "n_s"), (axes[1], l_t, "l_t")):
+    if mu is None:
+        mu = (moving_average(n_s, WINDOW), moving_average(l_t, WINDOW))
+    for ax, values, mean, label in ((axes[0], n_s, mu[0], "n_s"), (axes[1], l_t, mu[1], "l_t")):
         ax.plot(real_actions, values, "--", lw=0.8, label="per episode")
-        ax.plot(real_actions, moving_average(values, WINDOW), "-", lw=1.8, label="mu_20")
+        ax.plot(real_actions, mean, "-", lw=1.8, label="mu_20")
         ax.set_ylabel(label)
         ax.legend()
     axes[1].set_xlabel("real actions")

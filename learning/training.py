@@ -14,14 +14,23 @@ nothing while it has not. Protocol (b): `fraction_optimal` over all valid start 
 from __future__ import annotations
 
 import random
+import statistics
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 
 import numpy as np
 
-from learning.agents.base import Agent, require_array, rng_from_array, rng_to_array
+from learning.agents.base import (
+    Agent,
+    ints_array,
+    require_array,
+    require_ints,
+    rng_from_array,
+    rng_to_array,
+)
 from learning.board import Board, BoardSpecError, State, valid_start_states
 from learning.environment import Environment, LogicBoard
 from learning.exact import optimal_return as exact_optimal_return
@@ -46,6 +55,53 @@ class EpisodeRecord:
 
 
 EPISODE_FIELDS = tuple(EpisodeRecord.__dataclass_fields__)
+CURVE_WINDOW = 20  # the paper's mu_20
+CURVE_POINTS = 4096  # most points a learning curve keeps in memory
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    real_actions: int
+    n_s: float
+    l_t: float
+    mu_n_s: float  # mean over the last CURVE_WINDOW completed episodes, this one included
+    mu_l_t: float
+
+
+class LearningCurve:
+    """n_s and l_t of completed episodes against real actions, in memory that does not grow
+    with the run: every `stride`-th episode is kept with the exact mu_20 there, and the
+    stride doubles whenever `capacity` points are held (so between capacity / 2 and
+    capacity evenly spaced points remain, all of them for short runs). `recent` holds the
+    last CURVE_WINDOW completed episodes (the progress bar's mu_20)."""
+
+    def __init__(self, capacity: int = CURVE_POINTS) -> None:
+        if capacity < 2:
+            raise ValueError("a learning curve keeps at least 2 points")
+        self.capacity = capacity
+        self.stride = 1
+        self.episodes = 0  # completed episodes seen
+        self.points: list[CurvePoint] = []
+        self.recent: deque[EpisodeRecord] = deque(maxlen=CURVE_WINDOW)
+
+    def add(self, record: EpisodeRecord) -> None:
+        if not record.complete:
+            return
+        self.recent.append(record)
+        if self.episodes % self.stride == 0:
+            self.points.append(
+                CurvePoint(
+                    record.real_actions,
+                    record.n_s,
+                    record.l_t,
+                    statistics.fmean(r.n_s for r in self.recent),
+                    statistics.fmean(r.l_t for r in self.recent),
+                )
+            )
+            if len(self.points) >= self.capacity:
+                self.points = self.points[::2]
+                self.stride *= 2
+        self.episodes += 1
 
 
 def random_start(board: Board, rng: random.Random) -> State:
@@ -160,15 +216,15 @@ class LoopState:
     def to_arrays(self) -> dict[str, np.ndarray]:
         active = self.state is not None and self.ep_start is not None
         return {
-            "seed": np.array(self.seed, dtype=np.int64),
+            "seed": ints_array(self.seed),
             "real_actions": np.array(self.real_actions, dtype=np.int64),
             "episodes": np.array(self.episodes, dtype=np.int64),
             "compute_s": np.array(self.compute_s),
             "flips": np.array(self.flips, dtype=np.int64),
             "rng": rng_to_array(self.rng),
             "ep_active": np.array(active),
-            "ep_state": np.array(self.state if active else (0, 0), dtype=np.int64),
-            "ep_start": np.array(self.ep_start if active else (0, 0), dtype=np.int64),
+            "ep_state": ints_array(self.state if active else (0, 0)),
+            "ep_start": ints_array(self.ep_start if active else (0, 0)),
             "ep_steps": np.array(self.ep_steps if active else 0, dtype=np.int64),
             "ep_return": np.array(self.ep_return if active else 0.0),
             "ep_cells": np.array(self.ep_cells if active else [], dtype=np.int64),
@@ -179,15 +235,15 @@ class LoopState:
         def scalar(key: str, kind: str) -> np.ndarray:
             return require_array(arrays, key, kind, ())
 
-        loop = cls(int(scalar("seed", "i")))
+        loop = cls(int(require_ints(arrays, "seed", ()).item()))
         loop.real_actions = int(scalar("real_actions", "i"))
         loop.episodes = int(scalar("episodes", "i"))
         loop.compute_s = float(scalar("compute_s", "f"))
         loop.flips = [int(x) for x in require_array(arrays, "flips", "i", (None,))]
         loop.rng = rng_from_array(require_array(arrays, "rng", "u", (626,)))
         if bool(scalar("ep_active", "b")):
-            loop.state = State(*(int(x) for x in require_array(arrays, "ep_state", "i", (2,))))
-            loop.ep_start = State(*(int(x) for x in require_array(arrays, "ep_start", "i", (2,))))
+            loop.state = State(*require_ints(arrays, "ep_state", (2,)).tolist())
+            loop.ep_start = State(*require_ints(arrays, "ep_start", (2,)).tolist())
             loop.ep_steps = int(scalar("ep_steps", "i"))
             loop.ep_return = float(scalar("ep_return", "f"))
             loop.ep_cells = [int(x) for x in require_array(arrays, "ep_cells", "i", (None,))]

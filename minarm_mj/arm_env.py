@@ -12,7 +12,7 @@ from the action. With the touched cell `t` and the pointer's previous cell `p`:
 `reset` is free, as on the paper's robot: the arm is put at rest above the start cell with
 a full physics reset, so every episode is bitwise reproducible from its start state.
 
-`ArmCheckerboardEnv` is `learning.env.BoardEnv` (same spaces, options and info) on this
+`ArmCheckerboardEnv` is `learning.gym_env.CheckerboardEnv` (same spaces, options and info) on this
 back end, with `render_mode="rgb_array"`; registered as "minarm/ArmCheckerboard-v0".
 """
 
@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from learning.board import Board, BoardSpecError, State
-from learning.env import BoardEnv
+from learning.gym_env import CheckerboardEnv
 from learning.reward import default_v_b
 from minarm_mj.render import make_renderer, render_rgb
 from minarm_mj.scene import BoardLayout, Scene, build_scene
@@ -106,8 +106,8 @@ class ArmEnv:
         return self.state, r, black == 0
 
 
-class ArmCheckerboardEnv(BoardEnv):
-    """`BoardEnv` on the simulated arm; `render()` gives the overview camera's image."""
+class ArmCheckerboardEnv(CheckerboardEnv):
+    """`CheckerboardEnv` on the simulated arm; `render()` gives the overview camera's image."""
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012
 

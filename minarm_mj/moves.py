@@ -4,24 +4,23 @@ Columns: real_action (1-based), episode, step (1-based within the episode), comm
 touched (-1 = a miss), settled (0/1), move_time (simulated s), force (N), then the joint
 angles at touch (q_<joint>, rad). Floats are written with repr, so they read back bit for bit.
 
-The file is append-only while training and flushed to disk before every checkpoint; a
-resumed run first cuts it back (atomically) to the rows its checkpoint counted, so rows of
-actions the checkpoint does not know (or a half-written last line) never survive a crash.
+`minarm train` writes it append-only (a `learning.lifecycle.RecordLog`), flushed before
+every checkpoint; a resumed run first cuts it back to the rows its checkpoint counted, so
+rows of actions the checkpoint does not know (or a half-written last line) never survive a
+crash.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
 
 import numpy as np
 
-from learning.runs import RunFolderError, write_atomic
+from learning.runs import RunFolderError
 from minarm_mj.simulator import CellMove
 
 MOVES = "moves.csv"
@@ -44,44 +43,6 @@ def move_row(real_action: int, episode: int, step: int, move: CellMove) -> list[
         repr(move.force),
         *(repr(float(x)) for x in move.q),
     ]
-
-
-class MoveLog:
-    """Append-only writer; `keep` = rows to keep of an existing file (resume), else new."""
-
-    def __init__(self, path: Path, joint_names: Sequence[str], keep: int | None = None) -> None:
-        self.path = Path(path)
-        self.columns = header(joint_names)
-        head = ",".join(self.columns) + "\n"
-        if keep is None:
-            write_atomic(self.path, head.encode())
-            self.rows = 0
-        else:
-            lines = _read_lines(self.path)
-            if not lines or lines[0] != head:
-                raise RunFolderError(f"{self.path}: not the moves record of this arm")
-            if len(lines) - 1 < keep:
-                raise RunFolderError(
-                    f"{self.path}: has {len(lines) - 1} rows, the checkpoint counted {keep}"
-                )
-            write_atomic(self.path, "".join(lines[: keep + 1]).encode())
-            self.rows = keep
-        self._file: TextIO = open(self.path, "a", newline="")  # noqa: SIM115  (closed in close)
-        self._writer = csv.writer(self._file, lineterminator="\n")
-
-    def append(self, real_action: int, episode: int, step: int, move: CellMove) -> None:
-        self._writer.writerow(move_row(real_action, episode, step, move))
-        self.rows += 1
-
-    def sync(self) -> None:
-        """Everything appended so far is on disk (call before a checkpoint that counts it)."""
-        self._file.flush()
-        os.fsync(self._file.fileno())
-
-    def close(self) -> None:
-        if not self._file.closed:
-            self.sync()
-            self._file.close()
 
 
 def _read_lines(path: Path) -> list[str]:

@@ -41,7 +41,7 @@ def rss_mb() -> float:
 
 def configuration(rows: int, cols: int, black: int, seed: int) -> tuple[Any, Any]:
     from learning.board import Board, parse_start
-    from minarm_mj.sweep_config import random_configuration
+    from minarm_mj.experiments.sweep_config import random_configuration
 
     spec, start = random_configuration(rows, cols, black, seed)
     board = Board.from_spec(spec)

@@ -20,8 +20,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from minarm_mj.sweep import run_sweep
-from minarm_mj.sweep_config import parse_plan
+from minarm_mj.experiments.sweep import run_sweep
+from minarm_mj.experiments.sweep_config import parse_plan
 
 
 def grid(actions: int) -> dict[str, Any]:

@@ -4,7 +4,10 @@ Every learner sees only states, actions and rewards of real transitions (`observ
 sees the reward formula or the environment. `version` grows whenever the greedy policy may
 have changed, so the training loop re-checks the greedy path only then. `state_arrays` /
 `load_arrays` carry the whole learner state as plain numpy arrays (NPZ without pickle), which
-is what checkpoints and run folders store.
+is what checkpoints and run folders store. State indices (`p * 2**n + mask`) outgrow int64
+from 63 cells on: they are stored with `ints_array` / read with `require_ints`, which keep
+int64 where every value fits (so files of smaller boards are unchanged) and use uint64 words
+otherwise.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import math
 import random
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -30,11 +34,40 @@ class AgentStateError(ValueError):
     """Stored learner arrays that do not belong to this learner or are damaged."""
 
 
+@dataclass(frozen=True)
+class Interval:
+    """The values a numeric hyper-parameter may take, e.g. alpha in (0, 1]."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, value: float) -> bool:
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        high = "inf)" if math.isinf(self.high) else f"{self.high:g}{')' if self.high_open else ']'}"
+        return f"{'(' if self.low_open else '['}{self.low:g}, {high}"
+
+
+UNIT = Interval(0.0, 1.0)  # a probability: [0, 1]
+STEP = Interval(0.0, 1.0, low_open=True)  # a step size or discount: (0, 1]
+
+
 class Agent(ABC):
-    """A learner for the checkerboard task; `params` are its (JSON-able) hyper-parameters."""
+    """A learner for the checkerboard task; `params` are its (JSON-able) hyper-parameters.
+
+    `ranges` names the interval of each numeric parameter that has one; the others must be
+    finite and >= 0. `state_arrays` returns fresh arrays: a checkpoint is written from
+    them on another thread while the agent goes on learning.
+    """
 
     name: ClassVar[str]
     defaults: ClassVar[dict[str, Any]] = {}
+    ranges: ClassVar[dict[str, Interval]] = {}
 
     def __init__(self, board: Board, seed: int, **params: Any) -> None:
         unknown = set(params) - set(self.defaults)
@@ -44,7 +77,7 @@ class Agent(ABC):
                 f"known: {', '.join(sorted(self.defaults)) or 'none'}"
             )
         for key, value in params.items():
-            check_param(self.name, key, value, self.defaults[key])
+            check_param(self.name, key, value, self.defaults[key], self.ranges.get(key))
         self.board = board
         self.seed = int(seed)
         self.params: dict[str, Any] = {**self.defaults, **params}
@@ -87,9 +120,11 @@ class Agent(ABC):
         return None
 
 
-def check_param(agent: str, key: str, value: Any, default: Any) -> None:
+def check_param(
+    agent: str, key: str, value: Any, default: Any, interval: Interval | None = None
+) -> None:
     """A hyper-parameter (from the command line or a run folder's config) of its default's
-    type; every numeric one of these learners is a finite number >= 0."""
+    type, within `interval` (default: finite and >= 0)."""
     if isinstance(default, str):
         if not isinstance(value, str):
             raise ValueError(f"{agent}: parameter {key} must be text, got {value!r}")
@@ -101,6 +136,8 @@ def check_param(agent: str, key: str, value: Any, default: Any) -> None:
         raise ValueError(f"{agent}: parameter {key} must be {kind}, got {value!r}")
     if not math.isfinite(value) or value < 0:
         raise ValueError(f"{agent}: parameter {key} must be finite and >= 0, got {value!r}")
+    if interval is not None and value not in interval:
+        raise ValueError(f"{agent}: parameter {key} must lie in {interval}, got {value!r}")
 
 
 def rng_to_array(rng: random.Random) -> np.ndarray:
@@ -140,15 +177,55 @@ def require_array(
     return a
 
 
+def ints_array(values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """Non-negative integers of any size (state indices, seeds) as an array without pickle:
+    int64 where all fit, else uint64 words along an extra last axis, least significant
+    first. `shape` reshapes first (so an empty list keeps its dimensions)."""
+    try:
+        flat = np.array(values, dtype=np.int64)
+        return flat if shape is None else flat.reshape(shape)
+    except OverflowError:
+        pass
+    obj = np.array(values, dtype=object)
+    if shape is not None:
+        obj = obj.reshape(shape)
+    if any(v < 0 for v in obj.flat):
+        raise ValueError("ints_array stores large integers only when none is negative")
+    words = max(1, -(-max(int(v).bit_length() for v in obj.flat) // 64))
+    mask = (1 << 64) - 1
+    parts = [np.asarray((obj >> (64 * i)) & mask, dtype=object) for i in range(words)]
+    return np.stack([part.astype(np.uint64) for part in parts], axis=-1)
+
+
+def require_ints(
+    arrays: Mapping[str, np.ndarray], key: str, shape: tuple[int | None, ...]
+) -> np.ndarray:
+    """An array written by `ints_array`, checked for `shape`: int64 as it is, uint64 words
+    as an object array of Python ints (either way `.tolist()` gives ints)."""
+    if key not in arrays:
+        raise AgentStateError(f"agent state lacks array {key!r}")
+    a = np.asarray(arrays[key])
+    if a.dtype.kind == "i" and a.ndim == len(shape):
+        return require_array(arrays, key, "i", shape)
+    if a.dtype != np.uint64 or a.ndim != len(shape) + 1 or a.shape[-1] < 1:
+        raise AgentStateError(f"agent array {key!r} has dtype {a.dtype} and {a.ndim} dims")
+    if any(want is not None and got != want for got, want in zip(a.shape, shape, strict=False)):
+        raise AgentStateError(f"agent array {key!r} has shape {a.shape[:-1]}, expected {shape}")
+    out = np.zeros(a.shape[:-1], dtype=object)
+    for i in range(a.shape[-1]):
+        out[...] = out + (a[..., i].astype(object) << (64 * i))
+    return out
+
+
 def require_transitions(
     arrays: Mapping[str, np.ndarray], pair_key: str, n_states: int, n_actions: int
 ) -> list[tuple[int, int, float, int, bool]]:
     """A stored model of real transitions as (s, a, r, s*, done) rows: `pair_key` holds
     (s, a), `model_reward`, `model_next` and `model_done` the rest; indexes checked."""
-    pairs = require_array(arrays, pair_key, "i", (None, 2))
+    pairs = require_ints(arrays, pair_key, (None, 2))
     n = len(pairs)
     reward = require_array(arrays, "model_reward", "f", (n,))
-    nxt = require_array(arrays, "model_next", "i", (n,))
+    nxt = require_ints(arrays, "model_next", (n,))
     done = require_array(arrays, "model_done", "b", (n,))
     if n and not (
         0 <= pairs[:, 0].min() <= pairs[:, 0].max() < n_states
@@ -239,9 +316,9 @@ class QTable:
     def arrays(self) -> dict[str, np.ndarray]:
         if self.dense:
             return {"q": self.q.copy()}
-        keys = np.array(sorted(self.rows), dtype=np.int64)
-        values = np.array([self.rows[k] for k in keys.tolist()]).reshape(-1, self.n_actions)
-        return {"q_keys": keys, "q_values": values}
+        order = sorted(self.rows)
+        values = np.array([self.rows[k] for k in order]).reshape(-1, self.n_actions)
+        return {"q_keys": ints_array(order, (-1,)), "q_values": values}
 
     def load(self, arrays: Mapping[str, np.ndarray], n_states: int) -> None:
         if self.dense:
@@ -249,11 +326,13 @@ class QTable:
             self.q = q.astype(float).copy()
             self.greedy = self.q.argmax(axis=1).tolist()
         else:
-            keys = require_array(arrays, "q_keys", "i", (None,))
+            keys = require_ints(arrays, "q_keys", (None,))
             values = require_array(arrays, "q_values", "f", (len(keys), self.n_actions))
             if len(keys) and (keys.min() < 0 or keys.max() >= n_states):
                 raise AgentStateError("agent array 'q_keys' holds states outside the board")
-            self.rows = {int(k): v.astype(float).copy() for k, v in zip(keys, values, strict=True)}
+            self.rows = {
+                int(k): v.astype(float).copy() for k, v in zip(keys.tolist(), values, strict=True)
+            }
             self.greedy = {k: int(v.argmax()) for k, v in self.rows.items()}
         self.version += 1
 
@@ -270,7 +349,7 @@ class EpsilonGreedy:
     """
 
     def __init__(self, epsilon: float, eps_decay: float, eps_min: float) -> None:
-        if not 0.0 <= epsilon <= 1.0 or not 0.0 <= eps_min <= 1.0 or eps_decay < 0:
+        if epsilon not in UNIT or eps_min not in UNIT or eps_decay < 0:
             raise ValueError("epsilon and eps_min must lie in [0, 1] and eps_decay >= 0")
         self.epsilon, self.eps_decay, self.eps_min = epsilon, eps_decay, eps_min
 

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from learning.agents.base import require_transitions
+from learning.agents.base import ints_array, require_transitions
 from learning.agents.q_learning import QLearningAgent
 from learning.agents.tabular import TABULAR_DEFAULTS
 from learning.board import State
@@ -44,13 +44,13 @@ class DynaQAgent(QLearningAgent):
             q.update(s, a, self.alpha * (target - q.row(s)[a]))
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        keys = np.array(self.pairs, dtype=np.int64).reshape(-1, 2)
+        keys = ints_array(self.pairs, (-1, 2))
         entries = [self.model[k] for k in self.pairs]
         return {
             **super().state_arrays(),
             "model_pairs": keys,
             "model_reward": np.array([e[0] for e in entries], dtype=float),
-            "model_next": np.array([e[1] for e in entries], dtype=np.int64),
+            "model_next": ints_array([e[1] for e in entries], (-1,)),
             "model_done": np.array([e[2] for e in entries], dtype=bool),
         }
 

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from learning.agents.base import require_array, require_transitions
+from learning.agents.base import STEP, Interval, ints_array, require_array, require_transitions
 from learning.agents.sarsa_lambda import SarsaLambdaAgent
 from learning.board import State
 
@@ -31,6 +31,7 @@ class PredictiveAgent(SarsaLambdaAgent):
         "tree_nodes": 256,
         "virtual_alpha": 1.0,
     }
+    ranges: ClassVar[dict[str, Interval]] = {**SarsaLambdaAgent.ranges, "virtual_alpha": STEP}
 
     def __init__(self, *args: Any, **params: Any) -> None:
         super().__init__(*args, **params)
@@ -94,8 +95,8 @@ class PredictiveAgent(SarsaLambdaAgent):
         rows = [(s, a, y, r, d) for s, acts in self.model.items() for a, (y, r, d) in acts.items()]
         return {
             **super().state_arrays(),
-            "model_sa": np.array([(s, a) for s, a, *_ in rows], dtype=np.int64).reshape(-1, 2),
-            "model_next": np.array([row[2] for row in rows], dtype=np.int64),
+            "model_sa": ints_array([(s, a) for s, a, *_ in rows], (-1, 2)),
+            "model_next": ints_array([row[2] for row in rows], (-1,)),
             "model_reward": np.array([row[3] for row in rows], dtype=float),
             "model_done": np.array([row[4] for row in rows], dtype=bool),
             "virtual_steps": np.array(self.virtual_steps, dtype=np.int64),

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.agents.base import require_array
+from learning.agents.base import ints_array, require_ints
 from learning.agents.tabular import TABULAR_DEFAULTS, TabularAgent
 from learning.board import State
 
@@ -55,9 +55,9 @@ class SarsaAgent(TabularAgent):
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         pending = self._next if self._next is not None else (-1, -1)
-        return {**super().state_arrays(), "pending": np.array(pending, dtype=np.int64)}
+        return {**super().state_arrays(), "pending": ints_array(pending)}
 
     def load_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         super().load_arrays(arrays)
-        s, a = (int(x) for x in require_array(arrays, "pending", "i", (2,)))
+        s, a = (int(x) for x in require_ints(arrays, "pending", (2,)).tolist())
         self._next = (s, a) if s >= 0 and 0 <= a < self.q.n_actions else None

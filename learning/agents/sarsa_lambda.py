@@ -13,9 +13,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from learning.agents.base import AgentStateError, require_array
+from learning.agents.base import (
+    UNIT,
+    AgentStateError,
+    Interval,
+    ints_array,
+    require_array,
+    require_ints,
+)
 from learning.agents.sarsa import SarsaAgent
-from learning.agents.tabular import TABULAR_DEFAULTS
+from learning.agents.tabular import TABULAR_DEFAULTS, TABULAR_RANGES
 from learning.board import State
 
 
@@ -27,6 +34,11 @@ class SarsaLambdaAgent(SarsaAgent):
         "trace": "accumulating",
         "eps_trace": 0.01,
     }
+    ranges: ClassVar[dict[str, Interval]] = {
+        **TABULAR_RANGES,
+        "lam": UNIT,
+        "eps_trace": Interval(0.0, 1.0, low_open=True),
+    }
 
     def __init__(self, *args: Any, **params: Any) -> None:
         super().__init__(*args, **params)
@@ -34,8 +46,6 @@ class SarsaLambdaAgent(SarsaAgent):
         self.eps_trace = float(self.params["eps_trace"])
         if self.params["trace"] not in ("accumulating", "replacing"):
             raise ValueError("trace must be 'accumulating' or 'replacing'")
-        if not 0.0 <= self.lam <= 1.0 or self.eps_trace <= 0:
-            raise ValueError("lam must lie in [0, 1] and eps_trace > 0")
         self.replacing = self.params["trace"] == "replacing"
         self.trace: dict[tuple[int, int], float] = {}
 
@@ -63,17 +73,19 @@ class SarsaLambdaAgent(SarsaAgent):
         self.trace = {} if done else live
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        pairs = np.array(list(self.trace), dtype=np.int64).reshape(-1, 2)
+        pairs = ints_array(list(self.trace), (-1, 2))
         values = np.array(list(self.trace.values()), dtype=float)
         return {**super().state_arrays(), "trace_pairs": pairs, "trace_values": values}
 
     def load_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         super().load_arrays(arrays)
-        pairs = require_array(arrays, "trace_pairs", "i", (None, 2))
+        pairs = require_ints(arrays, "trace_pairs", (None, 2))
         values = require_array(arrays, "trace_values", "f", (len(pairs),))
         if len(pairs) and not (
             0 <= pairs[:, 0].min() <= pairs[:, 0].max() < self.board.n_states
             and 0 <= pairs[:, 1].min() <= pairs[:, 1].max() < self.q.n_actions
         ):
             raise AgentStateError("the stored eligibility trace holds pairs off the board")
-        self.trace = {(int(s), int(a)): float(e) for (s, a), e in zip(pairs, values, strict=True)}
+        self.trace = {
+            (int(s), int(a)): float(e) for (s, a), e in zip(pairs.tolist(), values, strict=True)
+        }

@@ -15,13 +15,16 @@ from __future__ import annotations
 
 import random
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from learning.agents.base import (
+    STEP,
+    UNIT,
     Agent,
     EpsilonGreedy,
+    Interval,
     QTable,
     require_array,
     rng_from_array,
@@ -38,10 +41,19 @@ TABULAR_DEFAULTS: dict[str, Any] = {
     "init_scale": 0.01,
     "table": "auto",
 }
+# A step size or discount of 0 learns nothing, one above 1 diverges; epsilon is a probability.
+TABULAR_RANGES: dict[str, Interval] = {
+    "alpha": STEP,
+    "gamma": STEP,
+    "epsilon": UNIT,
+    "eps_min": UNIT,
+}
 
 
 class TabularAgent(Agent):
     """Q(s, a) over the state index `p * 2**n + mask`, epsilon-greedy behaviour."""
+
+    ranges: ClassVar[dict[str, Interval]] = TABULAR_RANGES
 
     def __init__(self, board: Board, seed: int, **params: Any) -> None:
         super().__init__(board, seed, **params)

@@ -10,7 +10,7 @@ from pathlib import Path
 from learning.board import Board, BoardSpecError, parse_start
 from learning.metrics import episode_metrics
 from learning.reward import default_v_b
-from learning.runs import CONFIG, RunFolderError, load_agent
+from learning.runs import load_agent
 from learning.training import greedy_path, is_optimal, optimal_return
 from minarm_mj.cli import UsageError
 
@@ -39,10 +39,7 @@ def run(args: argparse.Namespace) -> int:
             f"{agent.board.rows}x{agent.board.cols} board and cannot represent "
             f"a {board.rows}x{board.cols} one"
         )
-    v_b = config.get("v_b", default_v_b(board))
-    if isinstance(v_b, bool) or not isinstance(v_b, int | float) or not 0 <= v_b < float("inf"):
-        raise RunFolderError(f"{args.run_dir / CONFIG}: v_b must be a number >= 0, got {v_b!r}")
-    v_b = float(v_b)
+    v_b = float(config.get("v_b", default_v_b(board)))  # load_agent checked its type
     path = greedy_path(agent, board, start, v_b)
     best = optimal_return(board, start, v_b)
     n_s, l_t = episode_metrics(board, start, path.cells)

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from minarm_mj.report import CURVE_METRICS, build_report
+from minarm_mj.experiments.report import CURVE_METRICS, build_report
 
 NAME = "report"
 HELP = "Figures (PNG) and a self-contained HTML page from a sweep folder or any run folders."

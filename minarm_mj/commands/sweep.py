@@ -7,8 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-from minarm_mj.sweep import result_json, run_sweep
-from minarm_mj.sweep_config import load_plan
+from minarm_mj.experiments.sweep import result_json, run_sweep
+from minarm_mj.experiments.sweep_config import load_plan
 
 NAME = "sweep"
 HELP = "Run a grid of train runs (learners x boards x settings x seeds) and aggregate them."
@@ -16,7 +16,10 @@ HELP = "Run a grid of train runs (learners x boards x settings x seeds) and aggr
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "config", type=Path, metavar="CONFIG.toml", help="the grid (see minarm_mj/sweep_config.py)"
+        "config",
+        type=Path,
+        metavar="CONFIG.toml",
+        help="the grid (see minarm_mj/experiments/sweep_config.py)",
     )
     parser.add_argument(
         "--backend",

@@ -2,13 +2,17 @@
 
 Defaults are the paper's: the simulated arm executes every real action (`--backend
 mujoco`), board and start are config A, the learner is `predictive`, K = 1000. The run
-folder (`learning.runs`) gets, besides config, episodes, agent and summary: `moves.csv`
-(what the arm did on every real action, MuJoCo back end), `checkpoint.npz` (every
-`--checkpoint-every` episodes, on the arm by default every episode, and at exit) and the
-plots (learning curves; Q maps where the agent has a Q table). SIGINT (or SIGTERM) ends the
-run after the real action in hand with a final checkpoint (exit 130 / 143); `--resume
-RUN_DIR` goes on from the last checkpoint, cutting the records back to it, so a SIGKILL
-loses at most the actions since then.
+folder gets, besides config, episodes, agent and summary: `moves.csv` (what the arm did on
+every real action, MuJoCo back end), `checkpoint.npz` (every `--checkpoint-every` episodes,
+on the arm by default every episode, and at exit) and the plots (learning curves; Q maps
+where the agent has a Q table). SIGINT, SIGTERM or SIGHUP ends the run after the real action
+in hand with a final checkpoint (exit 128 + the signal); `--resume RUN_DIR` goes on from the
+last checkpoint, so a SIGKILL loses at most the actions since then.
+
+This module is the command line only: options to a config (`new_config`: every option is
+checked here, before anything is written), the back end (`_make_env`), the progress bar
+and plots. The folder's life cycle (lock, records, checkpoints, resume, finish) is
+`learning.lifecycle.RunFolder`'s.
 """
 
 from __future__ import annotations
@@ -21,32 +25,17 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from learning.agents import AGENTS, Agent, make_agent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State, parse_start
 from learning.environment import Environment, LogicBoard
-from learning.runs import (
-    AGENT,
-    CHECKPOINT,
-    CONFIG,
-    EPISODES,
-    SUMMARY,
-    RunFolderError,
-    load_checkpoint,
-    provenance,
-    read_episodes,
-    save_agent,
-    save_checkpoint,
-    write_episodes,
-    write_json,
-)
+from learning.lifecycle import RunFolder
+from learning.runs import provenance
 from learning.training import (
     MAX_FRACTION_STATES,
     EpisodeRecord,
-    LoopState,
     Trainer,
     fraction_optimal,
     greedy_path,
@@ -61,9 +50,11 @@ BACKENDS = ("mujoco", "logic")
 DEFAULT_AGENT = "predictive"
 DEFAULT_ACTIONS = 1000
 # Episodes between checkpoints. On the arm an episode is seconds of real moves, so each one
-# is kept (a SIGKILL loses at most the episode in progress, ~13 ms of wall per checkpoint);
-# a logic-board episode costs microseconds, and a checkpoint each would dominate the run.
+# is kept (a SIGKILL loses at most the episode in progress; the checkpoint is written off
+# the training thread); a logic-board episode costs microseconds, and a checkpoint each
+# would dominate the run.
 DEFAULT_CHECKPOINT_EVERY = {"mujoco": 1, "logic": 1000}
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 RUNS_DIR = Path("runs")
 CONFIG_A_TEXT = ",".join(map(str, CONFIG_A_START))
 # Options that define a run; with --resume they come from the run folder instead.
@@ -119,15 +110,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help=f"real actions in all (default {DEFAULT_ACTIONS}; with --resume: the run's own)",
     )
-    parser.add_argument("--seed", type=int, help="random seed (default 0)")
+    parser.add_argument("--seed", type=int, help="random seed (an integer >= 0, default 0)")
     parser.add_argument(
         "--out",
-        type=Path,
+        type=folder_argument,
         metavar="RUN_DIR",
         help="run folder to write (default runs/<date>-<time>); must not hold a run yet",
     )
     parser.add_argument(
-        "--resume", type=Path, metavar="RUN_DIR", help="go on with the run in RUN_DIR"
+        "--resume", type=folder_argument, metavar="RUN_DIR", help="go on with the run in RUN_DIR"
     )
     parser.add_argument(
         "--checkpoint-every",
@@ -143,6 +134,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="do not draw the plots")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def folder_argument(text: str) -> Path:
+    """A folder named on the command line; an empty name would mean the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty name would mean the current folder; name one")
+    return Path(text)
 
 
 def parse_params(items: list[str]) -> dict[str, Any]:
@@ -182,6 +180,10 @@ def _setup(args: argparse.Namespace) -> tuple[Board, State | None]:
                     f"board {args.board!r} has no black cell besides the start cell"
                 )
         return board, check
+    if args.rows is not None or args.cols is not None:
+        raise UsageError(
+            "--rows and --cols size a --random-starts board; otherwise --board sets the size"
+        )
     if args.board is None and args.start is None:
         args.board, args.start = CONFIG_A_SPEC, CONFIG_A_TEXT
     if not args.board or not args.start:
@@ -204,11 +206,11 @@ def _positive(name: str, value: float) -> float:
 def new_config(args: argparse.Namespace) -> dict[str, Any]:
     """The run's config.json from the command line (defaults filled in)."""
     board, start = _setup(args)
-    if args.seed is not None and args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    agent = make_agent(
-        args.agent or DEFAULT_AGENT, board, args.seed or 0, **parse_params(args.param or [])
-    )
+    seed = 0 if args.seed is None else args.seed
+    if seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {seed}")
+    name = DEFAULT_AGENT if args.agent is None else args.agent  # "" is no learner's name
+    agent = make_agent(name, board, seed, **parse_params(args.param or []))
     limit = getattr(agent, "max_black_cells", None)
     if (
         limit is not None
@@ -227,7 +229,7 @@ def new_config(args: argparse.Namespace) -> dict[str, Any]:
         "random_starts": bool(args.random_starts),
         "agent": agent.name,
         "agent_params": agent.params,
-        "seed": args.seed or 0,
+        "seed": seed,
         "actions": DEFAULT_ACTIONS if args.actions is None else args.actions,
         "v_b": LogicBoard(board).v_b,
     }
@@ -243,114 +245,27 @@ def new_config(args: argparse.Namespace) -> dict[str, Any]:
     return config
 
 
-def _start_of(config: dict[str, Any], board: Board) -> State | None:
-    start = config.get("start")
-    return None if start is None else board.reset(board.index(*start))
-
-
-@dataclass
-class Run:
-    """A run folder being trained: its config, records and writers."""
-
-    folder: Path
-    config: dict[str, Any]
-    board: Board
-    start: State | None
-    agent: Agent
-    env: Environment
-    records: list[EpisodeRecord] = field(default_factory=list)
-    moves: Any = None  # minarm_mj.moves.MoveLog on the MuJoCo back end
-    q_before: Any = None
-
-    def checkpoint(self, loop: LoopState) -> None:
-        """Records first, then the checkpoint that counts them (atomic, one file; it holds
-        the agent too, so agent.npz, the hand-over to policy/render/replay, is written only
-        when the run ends)."""
-        if self.moves is not None:
-            self.moves.sync()
-        write_episodes(self.folder / EPISODES, self.records)
-        rows = {"episodes": loop.episodes}
-        if self.moves is not None:
-            rows["moves"] = self.moves.rows
-        save_checkpoint(self.folder / CHECKPOINT, self.agent, loop, self.config, rows)
-
-
 def _make_env(config: dict[str, Any], board: Board) -> Environment:
-    """The one place a back end is built."""
+    """The one place a back end is built; a clamped control rate is recorded as used."""
     if config["backend"] == "logic":
         return LogicBoard(board, config["v_b"])
-    if config["backend"] == "mujoco":
-        from minarm_mj.arm_env import ArmEnv
+    from minarm_mj.arm_env import ArmEnv
 
-        return ArmEnv(
-            board,
-            config["v_b"],
-            move_time=float(config["move_time"]),
-            control_hz=float(config["control_hz"]),
+    arm = ArmEnv(
+        board,
+        config["v_b"],
+        move_time=float(config["move_time"]),
+        control_hz=float(config["control_hz"]),
+    )
+    used = 1.0 / arm.sim.control_period  # whole physics steps per setpoint
+    if abs(used - config["control_hz"]) > 1e-9 * used:
+        print(
+            f"minarm train: --control-hz {config['control_hz']:g} runs as {used:g} Hz "
+            f"(whole physics steps of {arm.sim.model.opt.timestep:g} s per setpoint)",
+            file=sys.stderr,
         )
-    raise RunFolderError(f"unknown backend {config['backend']!r}")
-
-
-def _open(args: argparse.Namespace) -> tuple[Run, LoopState | None]:
-    if args.resume is None:
-        config = new_config(args)
-        folder = args.out if args.out is not None else _fresh_folder()
-        if (folder / CONFIG).exists():
-            raise UsageError(f"{folder} already holds a run; resume it or choose another --out")
-        loop = None
-    else:
-        given = [f"--{o.replace('_', '-')}" for o in RUN_OPTIONS if getattr(args, o) is not None]
-        if given:
-            raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
-        folder = args.resume
-        checkpoint, config = load_checkpoint(folder)
-        loop = checkpoint.loop
-        if args.actions is not None:
-            config["actions"] = args.actions
-    if config["actions"] < 0:
-        raise UsageError("--actions must be >= 0")
-    if args.checkpoint_every is not None:
-        if args.checkpoint_every < 0:
-            raise UsageError("--checkpoint-every must be >= 0")
-        config["checkpoint_every"] = args.checkpoint_every
-    config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY[config["backend"]])
-    try:
-        board = Board.from_spec(str(config["board"]))
-        start = _start_of(config, board)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RunFolderError(f"{folder / CONFIG}: bad board or start ({exc})") from None
-    env = _make_env(config, board)
-    if loop is None:
-        agent = make_agent(config["agent"], board, config["seed"], **config["agent_params"])
-        run = Run(folder, config, board, start, agent, env)
-        run.q_before = agent.q_matrix()
-        if config["backend"] == "mujoco":
-            run.moves = _move_log(run, None)
-        return run, None  # config.json comes after the first checkpoint (see `run`)
-    agent = checkpoint.agent
-    run = Run(folder, config, board, start, agent, env)
-    run.q_before = make_agent(
-        config["agent"], board, config["seed"], **config["agent_params"]
-    ).q_matrix()
-    kept = checkpoint.rows.get("episodes", -1)
-    records = read_episodes(folder / EPISODES)
-    if not 0 <= kept <= len(records) or kept != loop.episodes:
-        raise RunFolderError(
-            f"{folder / EPISODES}: has {len(records)} rows, the checkpoint counted {kept}"
-        )
-    run.records = records[:kept]
-    if config["backend"] == "mujoco":
-        if checkpoint.rows.get("moves") != loop.real_actions:
-            raise RunFolderError(f"{folder / CHECKPOINT}: moves count does not match the loop")
-        run.moves = _move_log(run, loop.real_actions)
-    write_json(folder / CONFIG, config)
-    return run, loop
-
-
-def _move_log(run: Run, keep: int | None) -> Any:
-    from minarm_mj.moves import MOVES, MoveLog
-
-    return MoveLog(run.folder / MOVES, run.env.scene.kin.joint_names, keep)  # type: ignore[attr-defined]
+        config["control_hz"] = used
+    return arm
 
 
 def _fresh_folder() -> Path:
@@ -362,9 +277,34 @@ def _fresh_folder() -> Path:
     return folder
 
 
+def _open(args: argparse.Namespace) -> RunFolder:
+    """The run folder, locked: a new one from the command line, or the one to resume."""
+    changes: dict[str, Any] = {}
+    if args.actions is not None:
+        if args.actions < 0:
+            raise UsageError("--actions must be >= 0")
+        changes["actions"] = args.actions
+    if args.checkpoint_every is not None:
+        if args.checkpoint_every < 0:
+            raise UsageError("--checkpoint-every must be >= 0")
+        changes["checkpoint_every"] = args.checkpoint_every
+    if args.resume is None:
+        config = {**new_config(args), **changes}
+        config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY[config["backend"]])
+        folder = args.out if args.out is not None else _fresh_folder()
+        return RunFolder.create(folder, config)
+    given = [f"--{o.replace('_', '-')}" for o in RUN_OPTIONS if getattr(args, o) is not None]
+    if given:
+        raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
+    run = RunFolder.resume(args.resume, changes)
+    run.config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY[run.config["backend"]])
+    return run
+
+
 @contextmanager
 def _stop_on_signals(trainer: Trainer) -> Iterator[list[int]]:
-    """SIGINT / SIGTERM end the loop after the real action in hand; a second one aborts."""
+    """SIGINT, SIGTERM and SIGHUP end the loop after the real action in hand (with a final
+    checkpoint); a second one aborts."""
     caught: list[int] = []
 
     def handler(signum: int, _frame: Any) -> None:
@@ -374,7 +314,7 @@ def _stop_on_signals(trainer: Trainer) -> Iterator[list[int]]:
             signum, signal.SIG_DFL if signum != signal.SIGINT else signal.default_int_handler
         )
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield caught
     finally:
@@ -413,10 +353,10 @@ def summary(trainer: Trainer, agent: Agent, check: State | None, wall_s: float) 
     return out
 
 
-def _arm_summary(run: Run) -> dict[str, Any]:
+def _arm_summary(folder: Path) -> dict[str, Any]:
     from minarm_mj.moves import MOVES, read_moves
 
-    table = read_moves(run.folder / MOVES)
+    table = read_moves(folder / MOVES)
     return {
         "moves": len(table.commanded),
         "misses": table.misses,
@@ -429,7 +369,7 @@ def _arm_summary(run: Run) -> dict[str, Any]:
     }
 
 
-def _progress(run: Run, trainer: Trainer, until: int) -> Callable[[], None]:
+def _progress(run: RunFolder, trainer: Trainer, until: int) -> Callable[[], None]:
     """A tqdm bar on a terminal (real actions; episodes and mu_20 of n_s, l_t), else nothing.
 
     Returns the function that closes it."""
@@ -447,7 +387,7 @@ def _progress(run: Run, trainer: Trainer, until: int) -> Callable[[], None]:
     )
 
     def on_episode(_record: EpisodeRecord) -> None:
-        recent = run.records[-20:]
+        recent = run.curve.recent
         if recent:
             bar.set_postfix_str(
                 f"episodes {trainer.loop.episodes}, mu_20 n_s "
@@ -461,92 +401,105 @@ def _progress(run: Run, trainer: Trainer, until: int) -> Callable[[], None]:
     return bar.close
 
 
-def _plots(run: Run) -> list[str]:
+def _plots(run: RunFolder, agent: Agent, q_before: Any, board: Board) -> list[str]:
     from learning.plots import indexes_figure, q_figure, save_figure
 
     written = []
-    done = [r for r in run.records if r.complete]
-    if done:
-        x = [r.real_actions for r in done]
+    points = run.curve.points
+    if points:
         title = f"{run.config['agent']} on the {run.config['backend']} back end: n_s and l_t"
-        fig = indexes_figure(x, [r.n_s for r in done], [r.l_t for r in done], title)
+        fig = indexes_figure(
+            [p.real_actions for p in points],
+            [p.n_s for p in points],
+            [p.l_t for p in points],
+            title,
+            mu=([p.mu_n_s for p in points], [p.mu_l_t for p in points]),
+        )
         written.append(save_figure(fig, run.folder / "learning_curves.png").name)
-    after = run.agent.q_matrix()
-    if run.q_before is not None and after is not None:
-        for name, q in (("q_before.png", run.q_before), ("q_after.png", after)):
+    after = agent.q_matrix()
+    if q_before is not None and after is not None:
+        for name, q in (("q_before.png", q_before), ("q_after.png", after)):
             when = name[2:-4]
-            fig = q_figure(q, f"Q function {when} learning ({run.agent.name})", run.board.n_cells)
+            fig = q_figure(q, f"Q function {when} learning ({agent.name})", board.n_cells)
             written.append(save_figure(fig, run.folder / name).name)
     return written
 
 
+def _trainer(run: RunFolder, env: Environment) -> Trainer:
+    config = run.config
+    board = env.board
+    start = None if config["start"] is None else board.reset(board.index(*config["start"]))
+    if run.resumed is None:
+        agent = make_agent(config["agent"], board, config["seed"], **config["agent_params"])
+    else:
+        agent = run.resumed.agent
+    return Trainer(
+        env,
+        agent,
+        start=None if config["random_starts"] else start,
+        seed=config["seed"],
+        check_start=start,
+        loop=None if run.resumed is None else run.resumed.loop,
+    )
+
+
+def _log_moves(run: RunFolder, trainer: Trainer) -> None:
+    """moves.csv: one row per real action of the arm."""
+    from minarm_mj.moves import MOVES, header, move_row
+
+    arm: Any = trainer.env
+    log = run.action_log("moves", MOVES, header(arm.scene.kin.joint_names))
+
+    def append(t: Trainer) -> None:
+        loop = t.loop
+        log.append(move_row(loop.real_actions, loop.episodes, loop.ep_steps, arm.last_move))
+
+    trainer.on_action.append(append)
+
+
 def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
-    job, loop = _open(args)
-    config, until = job.config, int(job.config["actions"])
-    trainer = Trainer(
-        job.env,
-        job.agent,
-        start=None if config["random_starts"] else job.start,
-        seed=int(config["seed"]),
-        check_start=job.start,
-        on_episode=[job.records.append],
-        loop=loop,
-    )
-    every = int(config["checkpoint_every"])
-    if every:
+    folder = _open(args)
+    try:
+        return _train(args, folder, started)
+    finally:
+        folder.close()
 
-        def periodic(_record: EpisodeRecord) -> None:
-            if trainer.loop.state is None and trainer.loop.episodes % every == 0:
-                job.checkpoint(trainer.loop)
 
-        trainer.on_episode.append(periodic)
-    if job.moves is not None:
-        arm: Any = job.env
-
-        def log_move(t: Trainer) -> None:
-            job.moves.append(t.loop.real_actions, t.loop.episodes, t.loop.ep_steps, arm.last_move)
-
-        trainer.on_action.append(log_move)
-    close_bar = _progress(job, trainer, until)
+def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
+    config = run.config
+    board = Board.from_spec(config["board"])
+    trainer = _trainer(run, _make_env(config, board))
+    q_before = make_agent(
+        config["agent"], board, config["seed"], **config["agent_params"]
+    ).q_matrix()
+    run.begin()
+    run.attach(trainer, config["checkpoint_every"])
+    if config["backend"] == "mujoco":
+        _log_moves(run, trainer)
+    until, done_before = config["actions"], trainer.loop.real_actions
+    close_bar = _progress(run, trainer, until)
     with _stop_on_signals(trainer) as caught:
         try:
-            if loop is None:
-                # A new run can be resumed from its first moment: the checkpoint comes first
-                # and config.json, which marks the folder as holding a run, last.
-                job.checkpoint(trainer.loop)
-                write_json(job.folder / CONFIG, config)
+            if run.resumed is None:
+                run.checkpoint(trainer.agent, trainer.loop)  # resumable from its first moment
             t0 = time.perf_counter()
             trainer.run(until)
         finally:
             close_bar()
     train_s = time.perf_counter() - t0
-    # The episode in hand (if any) was recorded as incomplete; the checkpoint counts only
-    # ended episodes, so a resumed run drops that row and carries the episode on.
-    ended = job.records[: trainer.loop.episodes]
-    partial = job.records[trainer.loop.episodes :]
-    job.records = ended
-    if job.moves is not None:
-        job.moves.sync()
-    job.checkpoint(trainer.loop)
-    save_agent(job.folder / AGENT, job.agent)
-    write_episodes(job.folder / EPISODES, ended + partial)
-    if job.moves is not None:
-        job.moves.close()
-    result = summary(trainer, job.agent, job.start, train_s)
-    result.update(agent=job.agent.name, seed=config["seed"], backend=config["backend"])
-    result["wall_ms_per_action"] = (
-        1e3 * train_s / max(trainer.loop.real_actions - (loop.real_actions if loop else 0), 1)
-    )
-    if job.moves is not None:
-        result.update(_arm_summary(job))
-    job.records = ended + partial
-    result["plots"] = [] if args.no_plots else _plots(job)
-    result["run_dir"] = str(job.folder)
+    run.finish(trainer.agent, trainer.loop)
+    result = summary(trainer, trainer.agent, trainer.check_start, train_s)
+    result.update(agent=trainer.agent.name, seed=config["seed"], backend=config["backend"])
+    result["wall_ms_per_action"] = 1e3 * train_s / max(trainer.loop.real_actions - done_before, 1)
+    if config["backend"] == "mujoco":
+        result.update(_arm_summary(run.folder))
+    result["plots"] = [] if args.no_plots else _plots(run, trainer.agent, q_before, board)
+    result["run_dir"] = str(run.folder)
     result["total_wall_s"] = time.perf_counter() - started
     result["interrupted"] = bool(caught)
     result["provenance"] = provenance()
-    write_json(job.folder / SUMMARY, result)
+    run.write_summary(result)
     if args.json:
         print(json.dumps(result))
     else:
@@ -555,7 +508,7 @@ def run(args: argparse.Namespace) -> int:
     if caught:
         print(
             f"minarm train: stopped after {trainer.loop.real_actions} real actions; "
-            f"go on with: minarm train --resume {job.folder}",
+            f"go on with: minarm train --resume {run.folder}",
             file=sys.stderr,
         )
         return 128 + caught[0]

@@ -152,4 +152,4 @@ def test_policy_refuses_a_config_with_a_bad_v_b(
     config = json.loads((run / "config.json").read_text())
     (run / "config.json").write_text(json.dumps({**config, "v_b": [1]}))
     code, _, err = run_cli(["policy", str(run), "--board", "BW/WB", "--start", "0,1"], capsys)
-    assert code == 2 and "v_b must be a number" in err and err.count("\n") == 1
+    assert code == 2 and "v_b must be a finite number" in err and err.count("\n") == 1

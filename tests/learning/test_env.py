@@ -1,4 +1,4 @@
-"""BoardEnv: Gymnasium API, registration, env checker; the lean logic back end."""
+"""CheckerboardEnv: Gymnasium API, registration, env checker; the lean logic back end."""
 
 import gymnasium as gym
 import numpy as np
@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import learning  # noqa: F401  (registers the environment)
 from learning.board import BoardSpecError, State
-from learning.env import ENV_ID, BoardEnv
+from learning.gym_env import ENV_ID, CheckerboardEnv
 
 
 def test_make_and_check_fixed_start() -> None:
@@ -24,7 +24,7 @@ def test_make_and_check_fixed_start() -> None:
 
 
 def test_random_starts_are_valid_and_seeded() -> None:
-    env = BoardEnv(random_starts=True, rows=4, cols=2)
+    env = CheckerboardEnv(random_starts=True, rows=4, cols=2)
     check_env(env, skip_render_check=True)
     starts = []
     for seed in range(20):
@@ -33,19 +33,19 @@ def test_random_starts_are_valid_and_seeded() -> None:
         assert bits.any() and bits[p] == 0
         starts.append(info["state_index"])
     again = [
-        BoardEnv(random_starts=True, rows=4, cols=2).reset(seed=s)[1]["state_index"]
+        CheckerboardEnv(random_starts=True, rows=4, cols=2).reset(seed=s)[1]["state_index"]
         for s in range(20)
     ]
     assert starts == again and len(set(starts)) > 10
 
 
 def test_reset_options_and_bad_input() -> None:
-    env = BoardEnv("BW/WB/BW/WB", "3,0")
+    env = CheckerboardEnv("BW/WB/BW/WB", "3,0")
     _, info = env.reset(options={"state": (0, 0b10)})
     assert env.geometry.state_from_index(info["state_index"]) == State(0, 0b10)
     with pytest.raises(ValueError):
         env.step(8)
     with pytest.raises(BoardSpecError):
-        BoardEnv("WW/WW", "0,0")
+        CheckerboardEnv("WW/WW", "0,0")
     with pytest.raises(BoardSpecError):
-        BoardEnv("BW", "2,0")
+        CheckerboardEnv("BW", "2,0")

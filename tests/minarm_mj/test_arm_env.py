@@ -7,7 +7,7 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 from learning.board import CONFIG_A_SPEC, Board, State
-from learning.env import BoardEnv
+from learning.gym_env import CheckerboardEnv
 from learning.environment import Environment, LogicBoard
 from minarm_mj.arm_env import ENV_ID, ArmCheckerboardEnv, ArmEnv
 from minarm_mj.scene import build_scene
@@ -51,9 +51,9 @@ def test_wrong_cell_and_miss_are_what_the_state_reports():
 def test_gymnasium_env_passes_check_env_and_renders():
     env = gym.make(ENV_ID, render_mode="rgb_array", width=160, height=120)
     base = env.unwrapped
-    assert isinstance(base, ArmCheckerboardEnv) and isinstance(base, BoardEnv)
+    assert isinstance(base, ArmCheckerboardEnv) and isinstance(base, CheckerboardEnv)
     check_env(base, skip_render_check=False)
-    assert base.observation_space == BoardEnv(CONFIG_A_SPEC, "3,0").observation_space
+    assert base.observation_space == CheckerboardEnv(CONFIG_A_SPEC, "3,0").observation_space
     obs, info = env.reset(seed=0)
     assert obs["position"] == 6 and info["state_index"] == A.state_index(A.reset(6))
     total, done = 0.0, False

@@ -10,7 +10,7 @@ import pytest
 from matplotlib.image import imread
 
 from minarm_mj.cli import main
-from minarm_mj.report import _by_board_figure, discover
+from minarm_mj.experiments.report import _by_board_figure, discover
 
 BOARDS = (["--board", "BW/WB/BW/WB", "--start", "3,0"], ["--board", "BWWB/WBBW", "--start", "0,1"])
 

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from minarm_mj.cli import main
-from minarm_mj.results import TIMINGS, read_run
-from minarm_mj.sweep import RunOutcome, run_local
-from minarm_mj.sweep_config import RunJob
+from minarm_mj.experiments.results import TIMINGS, read_run
+from minarm_mj.experiments.sweep import RunOutcome, run_local
+from minarm_mj.experiments.sweep_config import RunJob
 
 TINY = """
 seeds = 2

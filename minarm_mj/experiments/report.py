@@ -4,7 +4,7 @@ Any folder holding run folders will do (a sweep's DIR, or hand-made runs): every
 with config.json and summary.json counts, and failed sweep runs (error.json) are listed.
 Runs are grouped by learner (agent name plus the hyper-parameters it was given away from
 its defaults, and the back end when it is not the logic board) and by board (size, number
-of black cells or random starts). The statistics are `minarm_mj.results`' own, so the
+of black cells or random starts). The statistics are `minarm_mj.experiments.results`' own, so the
 tables agree with the sweep's summary.json. The HTML page embeds the PNGs as data URIs and
 needs nothing else.
 """
@@ -32,7 +32,7 @@ from learning.runs import (
     read_json,
     write_atomic,
 )
-from minarm_mj.results import ERROR, RunRow, metric_values, read_run, stats
+from minarm_mj.experiments.results import ERROR, RunRow, metric_values, read_run, stats
 
 CURVE_METRICS = {"l_t": "l_t (mu_20)", "n_s": "n_s (mu_20)", "ret": "return (mu_20)"}
 GRID_POINTS = 101

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from learning.runs import CONFIG, SUMMARY, RunFolderError, read_json, write_atomic, write_json
-from minarm_mj.sweep_config import SweepPlan, run_dir
+from minarm_mj.experiments.sweep_config import SweepPlan, run_dir
 
 ERROR, LOG = "error.json", "train.log"
 RESULTS_CSV, SUMMARY_JSON = "results.csv", "summary.json"

@@ -1,6 +1,7 @@
-"""`BoardEnv`: the checkerboard task with the Gymnasium API, for outside tools.
+"""`CheckerboardEnv`: the checkerboard task with the Gymnasium API, for outside tools.
 
-Registered as "minarm/Checkerboard-v0" (see `learning/__init__.py`). Observation: a Dict
+Registered as "minarm/Checkerboard-v0" (see `learning/__init__.py`); with no arguments it is
+config A (board BW/WB/BW/WB, start 3,0), so `gymnasium.make` needs none. Observation: a Dict
 with the pointer cell (`position`, Discrete(n)) and the black cells (`board`,
 MultiBinary(n)); action: the target cell, Discrete(n). It wraps any `Environment` back end
 (the logic board by default), so a MuJoCo or hardware back end gets the same API for free;
@@ -16,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from learning.board import Board, BoardSpecError, State, parse_start
+from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State, parse_start
 from learning.environment import Environment, LogicBoard
 from learning.metrics import episode_metrics
 from learning.training import random_start
@@ -24,8 +25,9 @@ from learning.training import random_start
 ENV_ID = "minarm/Checkerboard-v0"
 
 
-class BoardEnv(gym.Env[dict[str, Any], np.int64]):
-    """Fixed start (`board` spec + `start` "R,C" or (r, c)) or random valid start states.
+class CheckerboardEnv(gym.Env[dict[str, Any], np.int64]):
+    """Fixed start (`board` spec + `start` "R,C" or (r, c)) or random valid start states;
+    config A when neither a board nor a size is given.
 
     `reset(options={"state": (p, mask)})` or `{"start": (r, c)}` overrides the start for one
     episode. `info` carries the tabular state index and, at the end, n_s and l_t.
@@ -53,15 +55,19 @@ class BoardEnv(gym.Env[dict[str, Any], np.int64]):
             geometry = Board.from_spec(board)
         elif rows is not None and cols is not None:
             geometry = Board(rows, cols)
+        elif rows is None and cols is None:
+            geometry = Board.from_spec(CONFIG_A_SPEC)
+            if start is None and not random_starts:
+                start = CONFIG_A_START
         else:
-            raise BoardSpecError("BoardEnv needs a board spec, a Board, rows and cols, or a core")
+            raise BoardSpecError("CheckerboardEnv needs rows and cols together")
         self.core: Environment = core if core is not None else LogicBoard(geometry, v_b)
         self.geometry = geometry
         self.random_starts = random_starts
         self.fixed_start: State | None = None
         if not random_starts:
             if start is None:
-                raise BoardSpecError("BoardEnv needs a start cell unless random_starts=True")
+                raise BoardSpecError("CheckerboardEnv needs a start cell unless random_starts=True")
             cell = (
                 parse_start(start, geometry) if isinstance(start, str) else geometry.index(*start)
             )
@@ -74,7 +80,7 @@ class BoardEnv(gym.Env[dict[str, Any], np.int64]):
         )
         self.action_space = spaces.Discrete(n)
         self.render_mode = render_mode
-        self._bits = 1 << np.arange(n)
+        self._n_bytes = (n + 7) // 8
         self._start = self.fixed_start
         self._state: State | None = None
         self._cells: list[int] = []
@@ -82,8 +88,14 @@ class BoardEnv(gym.Env[dict[str, Any], np.int64]):
     def _obs(self, state: State) -> dict[str, Any]:
         return {
             "position": np.int64(state.position),
-            "board": ((state.black & self._bits) != 0).astype(np.int8),
+            "board": self._board_bits(state.black),
         }
+
+    def _board_bits(self, black: int) -> np.ndarray:
+        """The mask as 0/1 per cell; through bytes, since a board can have more than 64 cells."""
+        raw = np.frombuffer(black.to_bytes(self._n_bytes, "little"), dtype=np.uint8)
+        bits = np.unpackbits(raw, bitorder="little")[: self.geometry.n_cells]
+        return bits.astype(np.int8)
 
     def _info(self, state: State) -> dict[str, Any]:
         return {"state_index": self.geometry.state_index(state)}

@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from learning.runs import SUMMARY, write_atomic, write_json
-from minarm_mj.results import ERROR, LOG, aggregate_sweep, finished
-from minarm_mj.sweep_config import RunJob, SweepPlan
+from minarm_mj.experiments.results import ERROR, LOG, aggregate_sweep, finished
+from minarm_mj.experiments.sweep_config import RunJob, SweepPlan
 
 PLAN = "sweep.json"
 TMP_PREFIX = ".tmp-"
