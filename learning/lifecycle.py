@@ -277,6 +277,8 @@ class RunFolder:
         self.episodes: RecordLog | None = None
         self.action_logs: dict[str, RecordLog] = {}
         self._writer = CheckpointWriter()
+        self.checkpoints = 0
+        self.checkpoint_s = 0.0  # training-thread time spent on checkpoints (waits included)
         self._made_folder = False
         self._config_written = checkpoint is not None
 
@@ -357,6 +359,7 @@ class RunFolder:
     def checkpoint(self, agent: Agent, loop: LoopState) -> None:
         """Records to the OS, then the checkpoint that counts them (ended episodes only),
         written by the writer thread; a new run's config.json follows its first one."""
+        t0 = time.perf_counter()
         logs = [log for log in (self.episodes, *self.action_logs.values()) if log is not None]
         for log in logs:
             log.flush()
@@ -368,16 +371,24 @@ class RunFolder:
             self._writer.wait()
             write_json(self.folder / CONFIG, self.config)
             self._config_written = True
+        self.checkpoints += 1
+        self.checkpoint_s += time.perf_counter() - t0
 
-    def attach(self, trainer: Trainer, every: int) -> None:
-        """Record every episode the trainer ends; checkpoint every `every` ended ones."""
+    def attach(self, trainer: Trainer, every: int, seconds: float = 0.0) -> None:
+        """Record every episode the trainer ends; checkpoint after every `every`-th ended
+        one (0: never) that ends at least `seconds` of wall after the last checkpoint."""
         trainer.on_episode.append(self.record)
         if every:
+            clock = time.perf_counter
+            last = [clock()]
 
             def periodic(_record: EpisodeRecord) -> None:
                 loop = trainer.loop
                 if loop.state is None and loop.episodes % every == 0:
-                    self.checkpoint(trainer.agent, loop)
+                    now = clock()
+                    if now - last[0] >= seconds:
+                        self.checkpoint(trainer.agent, loop)
+                        last[0] = now
 
             trainer.on_episode.append(periodic)
 
@@ -387,7 +398,9 @@ class RunFolder:
         """The final checkpoint, waited for, then agent.npz (the hand-over to policy, render
         and replay) and the records closed; `write_summary` comes last."""
         self.checkpoint(agent, loop)
+        t0 = time.perf_counter()
         self._writer.wait()
+        self.checkpoint_s += time.perf_counter() - t0
         save_agent(self.folder / AGENT, agent)
         for log in (self.episodes, *self.action_logs.values()):
             if log is not None:

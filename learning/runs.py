@@ -50,7 +50,7 @@ CONFIG, EPISODES, AGENT, CHECKPOINT, SUMMARY = (
 )
 CHECKPOINT_FORMAT = "minarm-checkpoint-1"
 # Config fields a resumed run may change; the rest identify the run a checkpoint belongs to.
-RESUMABLE_FIELDS = ("actions", "checkpoint_every")
+RESUMABLE_FIELDS = ("actions", "checkpoint_every", "checkpoint_seconds")
 # All NPZ members together may claim at most this many bytes (no learner state comes near).
 MAX_NPZ_BYTES = 1 << 31
 NPY_MAGIC, ZIP_MAGIC = b"\x93NUMPY", b"PK\x03\x04"
@@ -241,6 +241,7 @@ CONFIG_FIELDS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "seed": (_integer(0), "an integer >= 0"),
     "actions": (_integer(0), "an integer >= 0"),
     "checkpoint_every": (_integer(0), "an integer >= 0"),
+    "checkpoint_seconds": (_number(False), "a finite number >= 0"),
     "v_b": (_number(False), "a finite number >= 0"),
     "move_time": (_number(True), "a finite number > 0"),
     "control_hz": (_number(True), "a finite number > 0"),

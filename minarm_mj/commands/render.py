@@ -22,6 +22,7 @@ from learning.runs import (
     SUMMARY,
     RunFolderError,
     load_agent,
+    read_config,
     read_episodes,
     read_json,
 )
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     settings = VideoSettings(width, height, args.fps, crf=args.crf, quality=args.quality)
     if not (args.run_dir / CONFIG).is_file():
         raise UsageError(f"{args.run_dir}: not a run folder (no {CONFIG})")
-    board, start, arm = _run_settings(args.run_dir / CONFIG, read_json(args.run_dir / CONFIG))
+    board, start, arm = _run_settings(args.run_dir / CONFIG, read_config(args.run_dir))
     clips = _clips(args, board, start)
     name = "greedy" if args.episodes.strip().lower() == "greedy" else "episodes"
     out = args.out if args.out is not None else args.run_dir / f"{name}.mp4"

@@ -49,11 +49,12 @@ HELP = "Train a learner for K real actions (the simulated arm by default); write
 BACKENDS = ("mujoco", "logic")
 DEFAULT_AGENT = "predictive"
 DEFAULT_ACTIONS = 1000
-# Episodes between checkpoints. On the arm an episode is seconds of real moves, so each one
-# is kept (a SIGKILL loses at most the episode in progress; the checkpoint is written off
-# the training thread); a logic-board episode costs microseconds, and a checkpoint each
-# would dominate the run.
-DEFAULT_CHECKPOINT_EVERY = {"mujoco": 1, "logic": 1000}
+# A checkpoint after every episode that ends at least a second of wall after the last one:
+# a SIGKILL loses at most that second and the episode in hand. A checkpoint rewrites the
+# learner's arrays (128 kB for a Q table on config A); after every simulated-arm episode
+# (~20 ms) that cost ~25 % of the wall time, and a logic-board episode costs microseconds.
+DEFAULT_CHECKPOINT_EVERY = 1
+DEFAULT_CHECKPOINT_SECONDS = 1.0
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 RUNS_DIR = Path("runs")
 CONFIG_A_TEXT = ",".join(map(str, CONFIG_A_START))
@@ -124,7 +125,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--checkpoint-every",
         type=int,
         metavar="N",
-        help="checkpoint every N episodes (default: 1 on mujoco, 1000 on logic; 0: at exit only)",
+        help="checkpoint after every N-th episode (default 1; 0: at exit only)",
+    )
+    parser.add_argument(
+        "--checkpoint-seconds",
+        type=float,
+        metavar="S",
+        help=f"... that ends at least S s of wall after the last checkpoint "
+        f"(default {DEFAULT_CHECKPOINT_SECONDS:g}; 0: every N-th episode)",
     )
     parser.add_argument(
         "--move-time", type=float, help="seconds per arm move (mujoco; default 1.0)"
@@ -288,16 +296,24 @@ def _open(args: argparse.Namespace) -> RunFolder:
         if args.checkpoint_every < 0:
             raise UsageError("--checkpoint-every must be >= 0")
         changes["checkpoint_every"] = args.checkpoint_every
+    if args.checkpoint_seconds is not None:
+        if not 0 <= args.checkpoint_seconds < float("inf"):
+            raise UsageError("--checkpoint-seconds must be a finite number >= 0")
+        changes["checkpoint_seconds"] = args.checkpoint_seconds
+    defaults = {
+        "checkpoint_every": DEFAULT_CHECKPOINT_EVERY,
+        "checkpoint_seconds": DEFAULT_CHECKPOINT_SECONDS,
+    }
     if args.resume is None:
-        config = {**new_config(args), **changes}
-        config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY[config["backend"]])
+        config = {**new_config(args), **defaults, **changes}
         folder = args.out if args.out is not None else _fresh_folder()
         return RunFolder.create(folder, config)
     given = [f"--{o.replace('_', '-')}" for o in RUN_OPTIONS if getattr(args, o) is not None]
     if given:
         raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
     run = RunFolder.resume(args.resume, changes)
-    run.config.setdefault("checkpoint_every", DEFAULT_CHECKPOINT_EVERY[run.config["backend"]])
+    for key, value in defaults.items():  # runs written before the field existed
+        run.config.setdefault(key, value)
     return run
 
 
@@ -474,7 +490,7 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
         config["agent"], board, config["seed"], **config["agent_params"]
     ).q_matrix()
     run.begin()
-    run.attach(trainer, config["checkpoint_every"])
+    run.attach(trainer, config["checkpoint_every"], config["checkpoint_seconds"])
     if config["backend"] == "mujoco":
         _log_moves(run, trainer)
     until, done_before = config["actions"], trainer.loop.real_actions
@@ -492,6 +508,8 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
     result = summary(trainer, trainer.agent, trainer.check_start, train_s)
     result.update(agent=trainer.agent.name, seed=config["seed"], backend=config["backend"])
     result["wall_ms_per_action"] = 1e3 * train_s / max(trainer.loop.real_actions - done_before, 1)
+    result["checkpoints"] = run.checkpoints  # this process's, the final one included
+    result["checkpoint_s"] = run.checkpoint_s  # what they cost the training thread
     if config["backend"] == "mujoco":
         result.update(_arm_summary(run.folder))
     result["plots"] = [] if args.no_plots else _plots(run, trainer.agent, q_before, board)

@@ -75,18 +75,6 @@ class RunRow:
         return [text(data.get(k)) for k in CSV_FIELDS]
 
 
-def finished(folder: Path) -> bool:
-    """A summary.json that train wrote at the end of its K real actions.
-
-    A run stopped by a signal writes one too, marked interrupted; the sweep deletes it, but
-    a second signal can kill the worker first, and such a run must not count as done.
-    """
-    try:
-        return (folder / SUMMARY).is_file() and not read_json(folder / SUMMARY).get("interrupted")
-    except RunFolderError:
-        return False
-
-
 def read_run(folder: Path, cell: str, seed: int) -> RunRow:
     """One row from a run folder: finished, failed (error.json) or missing (unfinished)."""
     if (folder / SUMMARY).is_file():

@@ -1,12 +1,15 @@
 """Running a sweep: every (cell, seed) is one `minarm train` run on a process pool or Ray.
 
 A worker runs the train command in-process through the CLI entry point, so the sweep never
-duplicates training and follows whatever `minarm train` does. A run folder is finished when
-it holds summary.json (train writes it last) not marked interrupted, failed when it holds
-error.json (and train.log), unfinished otherwise (a killed sweep); resume skips the finished
-ones and runs the rest afresh. On a Ray cluster a worker may sit on another machine: it
-trains into its own temporary folder and ships the files back, and the driver writes them,
-so no shared file system is needed.
+duplicates training and follows whatever `minarm train` does, its run-folder life cycle
+(`learning.lifecycle`) included. A run folder is finished when it holds summary.json (train
+writes it last) not marked interrupted, failed when it holds error.json (and train.log),
+unfinished otherwise (a killed sweep); resume skips the finished ones and runs the rest
+afresh, clearing a folder only under its lock. The sweep folder itself is locked for the
+sweep's life, so two sweeps never share one. On a Ray cluster a worker may sit on another
+machine: it trains into its own temporary folder and ships the files back, and the driver
+writes them, so no shared file system is needed. Without `--address` the sweep starts a
+private local Ray instance, whatever cluster a past `ray start` or RAY_ADDRESS names.
 
 Failures never stop the sweep: a run whose train fails, or whose worker process dies (tried
 twice), is recorded with its one-line error and the rest go on.
@@ -32,8 +35,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from learning.lifecycle import RunFolderBusy, RunLock, clear_run, run_state
 from learning.runs import SUMMARY, write_atomic, write_json
-from minarm_mj.experiments.results import ERROR, LOG, aggregate_sweep, finished
+from minarm_mj.experiments.results import ERROR, LOG, aggregate_sweep
 from minarm_mj.experiments.sweep_config import RunJob, SweepPlan
 
 PLAN = "sweep.json"
@@ -111,14 +115,16 @@ def execute(job: RunJob) -> RunOutcome:
     """A worker on the driver's machine: train straight into the run folder.
 
     train writes summary.json last, so a folder without it is unfinished whatever else it
-    holds; a stale one (failed or killed earlier) is cleared first.
+    holds; a stale one (failed or killed earlier) is cleared first, under its lock.
     """
     if STOPPING.is_set():  # left as it is: the sweep was interrupted
         return RunOutcome(job.run_dir, False, "not started: the sweep was interrupted", 0.0)
     folder = Path(job.run_dir)
     t0 = time.perf_counter()
-    if folder.exists():
-        shutil.rmtree(folder)
+    try:
+        clear_run(folder)
+    except RunFolderBusy as exc:  # some other process writes it: leave it alone
+        return RunOutcome(job.run_dir, False, str(exc), 0.0)
     ok, error = _train(job, folder)
     return RunOutcome(job.run_dir, ok, error, time.perf_counter() - t0)
 
@@ -238,8 +244,8 @@ def run_ray(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[R
         quiet = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR}
         if address:
             ray.init(address=address, **quiet)
-        else:
-            ray.init(num_cpus=workers, **quiet)
+        else:  # "local": a new instance of our own, never a cluster the machine remembers
+            ray.init(address="local", num_cpus=workers, **quiet)
     try:
         worker = execute_shipped if address else execute
         task = ray.remote(num_cpus=1, max_retries=POOL_ATTEMPTS - 1)(worker)
@@ -278,7 +284,7 @@ def prepare(plan: SweepPlan, out: Path, resume: bool) -> tuple[list[RunJob], int
     _clear_stale(out)
     todo, skipped = [], 0
     for job in plan.jobs(out):
-        if finished(Path(job.run_dir)):
+        if run_state(Path(job.run_dir)) == "finished":
             skipped += 1
         else:
             todo.append(job)
@@ -304,6 +310,22 @@ def run_sweep(
         raise ValueError("--address needs --backend ray")
     t0 = time.perf_counter()
     out = Path(out)
+    with RunLock(out) as lock:
+        lock.acquire("minarm sweep")
+        result = _sweep(plan, out, backend, workers, resume, address, progress)
+    result.wall_s = time.perf_counter() - t0
+    return result
+
+
+def _sweep(
+    plan: SweepPlan,
+    out: Path,
+    backend: str,
+    workers: int,
+    resume: bool,
+    address: str | None,
+    progress: bool | None,
+) -> SweepResult:
     todo, skipped = prepare(plan, out, resume)
     result = SweepResult(runs=skipped + len(todo), skipped=skipped)
     runnable = [j for j in todo if j.error is None]
@@ -321,7 +343,6 @@ def run_sweep(
     finally:
         bar.close()
     aggregate_sweep(plan, out)
-    result.wall_s = time.perf_counter() - t0
     return result
 
 

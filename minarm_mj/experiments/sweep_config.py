@@ -26,9 +26,12 @@
     random_starts = true               # optional start = [3, 0] also tracks protocol (a)
 
 The grid is agents (with their hyper-parameter grids) x boards x back ends x actions; each
-cell runs once per seed. Structure and types are checked here, each mistake one line naming
-its key; what only `minarm train` can judge (an unknown agent, a bad board spec, a start off
-the board) fails that cell's runs, which the sweep records and goes past.
+cell runs once per seed, at most MAX_RUNS runs in all (counted before any is enumerated),
+on boards of at most `learning.board.MAX_CELLS` cells. Structure and types are checked here,
+each mistake one line naming its key; what only `minarm train` can judge (an unknown agent,
+a bad board spec, a start off the board) fails that cell's runs, which the sweep records
+and goes past. A new top-level key or [[board]] key is one entry in TOP_KEYS / BOARD_KEYS
+and its reading in `parse_plan` / `_board`.
 """
 
 from __future__ import annotations
@@ -36,11 +39,14 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import random
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from learning.board import MAX_CELLS
 
 BACKENDS = ("logic", "mujoco")
 TOP_KEYS = {
@@ -56,6 +62,7 @@ TOP_KEYS = {
 AGENT_KEYS = {"name", "params", "grid"}
 BOARD_KEYS = {"spec", "start", "rows", "cols", "black", "random_starts"}
 MAX_SEEDS = 100_000
+MAX_RUNS = 100_000  # grid cells x seeds; more would be weeks of runs and a huge folder
 SET_BY_SWEEP = (  # train options that the grid and the seed set
     "--agent",
     "--backend",
@@ -186,13 +193,17 @@ def parse_plan(data: dict[str, Any]) -> SweepPlan:
         train_args = (*train_args, "--no-plots")
     every = _int(data.get("checkpoint_every", 0), "checkpoint_every", 0)
     train_args = (*train_args, "--checkpoint-every", str(every))
-    agents = _tables(data, "agent")
+    agents = [_agent(t, f"agent[{i}]") for i, t in enumerate(_tables(data, "agent"))]
     boards = [_board(t, f"board[{i}]") for i, t in enumerate(_tables(data, "board"))]
+    variants = sum(math.prod(len(axis) for axis in axes) for _, _, axes in agents)
+    runs = variants * len(boards) * len(backends) * len(actions) * len(seeds)
+    if runs > MAX_RUNS:
+        raise SweepConfigError(f"the grid has {runs} runs (cells x seeds); at most {MAX_RUNS}")
     cells: list[Cell] = []
-    for i, table in enumerate(agents):
-        name, variants = _agent(table, f"agent[{i}]")
-        for params, board, backend, k in itertools.product(variants, boards, backends, actions):
-            cells.append(Cell(name, params, board, backend, k, train_args))
+    for name, params, axes in agents:
+        points = ({**params, **dict(point)} for point in itertools.product(*axes))
+        for variant, board, backend, k in itertools.product(points, boards, backends, actions):
+            cells.append(Cell(name, variant, board, backend, k, train_args))
     ids = [c.id for c in cells]
     dup = next((c for c, i in zip(cells, ids, strict=True) if ids.count(i) > 1), None)
     if dup is not None:
@@ -277,7 +288,10 @@ def _scalar(value: Any, key: str) -> Scalar:
     return value
 
 
-def _agent(table: dict[str, Any], where: str) -> tuple[str, list[dict[str, Scalar]]]:
+def _agent(
+    table: dict[str, Any], where: str
+) -> tuple[str, dict[str, Scalar], list[list[tuple[str, Scalar]]]]:
+    """The learner's name, fixed parameters and grid axes (expanded only once counted)."""
     _unknown(table, AGENT_KEYS, where)
     name = table.get("name")
     if not isinstance(name, str) or not name.strip():
@@ -295,8 +309,7 @@ def _agent(table: dict[str, Any], where: str) -> tuple[str, list[dict[str, Scala
         if not isinstance(values, list) or not values:
             raise SweepConfigError(f"{key}: expected a non-empty list of values")
         axes.append([(k, _scalar(v, f"{key}[{i}]")) for i, v in enumerate(values)])
-    variants = [{**params, **dict(point)} for point in itertools.product(*axes)]
-    return name.strip(), variants
+    return name.strip(), params, axes
 
 
 def _start(value: Any, key: str) -> list[int]:
@@ -309,6 +322,11 @@ def _start(value: Any, key: str) -> list[int]:
     if not isinstance(value, list) or len(value) != 2:
         raise SweepConfigError(f'{key}: expected "R,C" or [R, C], got {value!r}')
     return [_int(v, key, 0) for v in value]
+
+
+def _cells(n: int, where: str) -> None:
+    if n > MAX_CELLS:
+        raise SweepConfigError(f"{where}: a board of {n} cells; boards hold at most {MAX_CELLS}")
 
 
 def _board(table: dict[str, Any], where: str) -> dict[str, Any]:
@@ -332,6 +350,7 @@ def _board(table: dict[str, Any], where: str) -> dict[str, Any]:
         if "start" not in out:
             raise SweepConfigError(f"{_where(where, 'start')}: a spec board needs its start cell")
         rows = spec.strip().split("/")
+        _cells(len(rows) * len(rows[0]), _where(where, "spec"))
         return {
             "spec": spec.strip(),
             "start": out["start"],
@@ -344,6 +363,7 @@ def _board(table: dict[str, Any], where: str) -> dict[str, Any]:
                 f"{_where(where, key)}: missing; give spec and start, or rows and cols with "
                 "black = N or random_starts = true"
             )
+    _cells(out["rows"] * out["cols"], where)
     if "black" in table:
         if random_starts or "start" in out:
             raise SweepConfigError(

@@ -101,7 +101,8 @@ def _wait_for(run: Path, proc, real_actions=1, timeout=60.0):
         time.sleep(0.005)
 
 
-ARGS = ["--actions", "300", "--checkpoint-every", "4", "--no-plots", "--seed", "3"]
+ARGS = ["--actions", "300", "--checkpoint-every", "4", "--checkpoint-seconds", "0", "--no-plots"]
+ARGS += ["--seed", "3"]
 
 
 @pytest.fixture(scope="module")
