@@ -67,4 +67,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m minarm_mj.cli`: run the package's module, so that the commands' UsageError
+    # (imported from minarm_mj.cli) is the class `main` catches, not this copy's.
+    from minarm_mj.cli import main as package_main
+
+    sys.exit(package_main())

@@ -7,8 +7,8 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 from learning.board import CONFIG_A_SPEC, Board, State
-from learning.gym_env import CheckerboardEnv
 from learning.environment import Environment, LogicBoard
+from learning.gym_env import CheckerboardEnv
 from minarm_mj.arm_env import ENV_ID, ArmCheckerboardEnv, ArmEnv
 from minarm_mj.scene import build_scene
 from tests.minarm_mj.helpers import angles_for

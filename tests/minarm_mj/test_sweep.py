@@ -89,8 +89,13 @@ def test_local_sweep_end_to_end(local_sweep: Path) -> None:
     assert factored["timing"]["compute_ms_per_action"]["n"] == 2
 
 
-def test_ray_gives_the_same_aggregate(local_sweep: Path, tmp_path: Path) -> None:
+def test_ray_gives_the_same_aggregate(
+    local_sweep: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On a private local instance, whatever cluster the machine names (here a dead head in
+    RAY_ADDRESS, as a past `ray start` leaves one recorded)."""
     pytest.importorskip("ray", reason="the ray extra is not installed")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:9")
     code, out = sweep(tmp_path, TINY, "--backend", "ray", "--workers", "2")
     assert code == 0
     assert deterministic(out) == deterministic(local_sweep)

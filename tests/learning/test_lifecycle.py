@@ -1,0 +1,190 @@
+"""The run-folder life cycle: append-only records, one writer, resume that cuts back, and
+costs that do not grow with the run."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from learning.lifecycle import RecordLog, RunFolderBusy, RunLock, truncate_record
+from learning.runs import RunFolderError, load_checkpoint, read_episodes
+from learning.training import EpisodeRecord, LearningCurve
+from minarm_mj.cli import main
+
+LOGIC = ["--backend", "logic", "--agent", "sarsa", "--no-plots", "--json"]
+
+
+def train(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    try:
+        code = main(["train", *args])
+    except SystemExit as exc:  # argparse's own refusals
+        code = int(exc.code or 0)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def written_bytes() -> int:
+    """Bytes this process has handed to write(2) so far (threads included)."""
+    for line in Path("/proc/self/io").read_text().splitlines():
+        if line.startswith("wchar:"):
+            return int(line.split()[1])
+    raise AssertionError("no wchar in /proc/self/io")
+
+
+def test_checkpoint_bytes_do_not_grow_with_the_run(tmp_path: Path, capsys) -> None:
+    """A checkpoint writes the agent and the new record rows only: bytes per real action
+    stay the same for a run four times longer (rewriting episodes.csv, they doubled)."""
+    per_action = []
+    for k in (10_000, 40_000):
+        before = written_bytes()
+        code, _, err = train(
+            capsys,
+            *LOGIC,
+            "--actions",
+            str(k),
+            "--checkpoint-every",
+            "50",
+            "--checkpoint-seconds",
+            "0",
+            "--out",
+            str(tmp_path / f"r{k}"),
+        )
+        assert code == 0, err
+        per_action.append((written_bytes() - before) / k)
+    assert per_action[1] < 1.15 * per_action[0]
+
+
+def test_resume_cuts_the_records_back_and_clears_temporaries(tmp_path: Path, capsys) -> None:
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    args = [*LOGIC, "--checkpoint-every", "100", "--checkpoint-seconds", "0", "--seed", "2"]
+    assert train(capsys, *args, "--actions", "3000", "--out", str(full))[0] == 0
+    assert train(capsys, *args, "--actions", "1000", "--out", str(cut))[0] == 0
+    # A crash after the checkpoint: rows it does not count, half a row, a writer's temp file.
+    with open(cut / "episodes.csv", "a") as f:
+        f.write("999,1,1,-1.0,1.0,0.0,6,153,1\n12,34")
+    stale = cut / ".checkpoint.npz.abc123.tmp"
+    stale.write_bytes(b"half a checkpoint")
+    code, out, err = train(capsys, "--resume", str(cut), "--actions", "3000", "--json")
+    assert code == 0, err
+    assert not stale.exists()
+    assert (cut / "episodes.csv").read_bytes() == (full / "episodes.csv").read_bytes()
+    assert json.loads(out)["real_actions"] == 3000
+
+
+def test_truncate_record_keeps_whole_rows_only(tmp_path: Path) -> None:
+    path = tmp_path / "r.csv"
+    path.write_text("a,b\n1,2\n3,4\n5,")
+    truncate_record(path, "a,b\n", 1)
+    assert path.read_text() == "a,b\n1,2\n"
+    with pytest.raises(RunFolderError, match="has 1 rows, the checkpoint counted 2"):
+        truncate_record(path, "a,b\n", 2)
+    with pytest.raises(RunFolderError, match="header differs"):
+        truncate_record(path, "x,y\n", 0)
+    log = RecordLog(path, ["a", "b"], keep=1)
+    log.append(["7", "8"])
+    log.close()
+    assert path.read_text() == "a,b\n1,2\n7,8\n" and log.rows == 2
+
+
+def test_learning_curve_memory_is_bounded_and_its_means_exact() -> None:
+    curve = LearningCurve(capacity=8)
+    values = [float(i % 7) for i in range(1000)]
+    for i, v in enumerate(values):
+        curve.add(EpisodeRecord(i, 5 * (i + 1), 5, -v, v, v / 2, 6, 153, True))
+    curve.add(EpisodeRecord(1000, 5001, 1, -1.0, 1.0, 0.0, 6, 153, False))  # cut: not plotted
+    assert 4 <= len(curve.points) <= 8 and len(curve.recent) == 20
+    stride = curve.stride
+    for point in curve.points:
+        i = point.real_actions // 5 - 1
+        assert i % stride == 0
+        window = values[max(0, i - 19) : i + 1]
+        assert point.mu_n_s == pytest.approx(sum(window) / len(window))
+
+
+def _spawn(args: list[str], cwd: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "minarm_mj.cli", "train", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(Path.cwd())},
+    )
+
+
+def _wait_for_checkpoint(run: Path, proc: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + 60
+    while True:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        try:
+            if load_checkpoint(run)[0].loop.real_actions > 0:
+                return
+        except RunFolderError:
+            pass
+        time.sleep(0.01)
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    args = [*LOGIC, "--actions", "1000000000", "--checkpoint-seconds", "0"]
+    proc = _spawn([*args, "--checkpoint-every", "200", "--out", str(run)], tmp_path)
+    try:
+        _wait_for_checkpoint(run, proc)
+        code, _, err = train(capsys, "--resume", str(run), "--actions", "50")
+        assert code == 2 and f"pid {proc.pid}" in err and err.count("\n") == 1
+        code, _, err = train(capsys, *LOGIC, "--seed", "7", "--out", str(run))
+        assert code == 2 and "in use by minarm train" in err
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    config = json.loads((run / "config.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    assert config["seed"] == summary["seed"] == 0 and json.loads(out)["interrupted"]
+    assert not (run / ".lock").exists()  # released on the way out
+    assert main(["train", "--resume", str(run), "--actions", str(summary["real_actions"])]) == 0
+
+
+def test_lock_is_exclusive_and_released(tmp_path: Path) -> None:
+    first = RunLock(tmp_path / "f")
+    first.acquire("test one")
+    with pytest.raises(RunFolderBusy, match=r"test one \(pid \d+"):
+        RunLock(tmp_path / "f").acquire("test two")
+    first.release()
+    again = RunLock(tmp_path / "f")
+    again.acquire("test three")
+    again.release()
+    assert not (tmp_path / "f" / ".lock").exists()
+
+
+def test_empty_out_is_refused_and_writes_nothing(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, _, err = train(capsys, *LOGIC, "--actions", "5", "--out", "")
+    assert code == 2 and "current folder" in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sighup_checkpoints_and_resume_reports_its_own_wall(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    proc = _spawn([*LOGIC, "--actions", "1000000000", "--out", str(run)], tmp_path)
+    _wait_for_checkpoint(run, proc)
+    proc.send_signal(signal.SIGHUP)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGHUP, err
+    assert "--resume" in err
+    stopped = json.loads(out)["real_actions"]
+    assert load_checkpoint(run)[0].loop.real_actions == stopped
+    more = str(stopped + 20_000)
+    code, out, err = train(capsys, "--resume", str(run), "--actions", more, "--json")
+    assert code == 0, err
+    resumed = json.loads(out)
+    assert resumed["real_actions"] == stopped + 20_000
+    # ms per real action of this process's 20k actions (not all of them over one action)
+    assert resumed["wall_ms_per_action"] < 0.5
+    assert len(read_episodes(run / "episodes.csv")) >= resumed["episodes"]
