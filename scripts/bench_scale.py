@@ -1,4 +1,4 @@
-"""How the learners and solvers scale with the board: 4x2, 4x4, 5x5, 6x6 with 6-12 black cells.
+"""How the learners and solvers scale with the board: 4x2 to 6x6 with 6-12 black cells, 8x8 with 6.
 
 Per learner and board (random configurations with a start off the black cells, drawn from
 the seed as `minarm sweep` draws them): real actions until the greedy path from the start
@@ -30,7 +30,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-BOARDS = ((4, 2, 6), (4, 4, 8), (5, 5, 10), (6, 6, 12))
+# 8x8: state indices beyond int64 (stored as 64-bit words), few black cells to learn
+BOARDS = ((4, 2, 6), (4, 4, 8), (5, 5, 10), (6, 6, 12), (8, 8, 6))
 SOLVER_BLACK = (6, 8, 10, 12, 14, 16)
 COMPUTE_ACTIONS = 20_000  # real actions of the check-free run that times the agent
 
@@ -169,6 +170,7 @@ def refusals() -> dict[str, str]:
         "value_iteration 5x5": lambda: value_iteration(Board(5, 5)),
         "value_iteration 6x6": lambda: value_iteration(Board(6, 6)),
         "sarsa table=dense 6x6": lambda: make_agent("sarsa", Board(6, 6), 0, table="dense"),
+        "board 1000x1000": lambda: Board(1000, 1000),
     }
     out = {}
     for what, attempt in attempts.items():

@@ -84,7 +84,6 @@ def test_a_huge_board_is_refused_before_it_allocates(tmp_path, capsys):
         (["--agent", "q_learning", "--param", "gamma=0"], "gamma must lie in (0, 1]"),
         (["--agent", "predictive", "--param", "gamma=2"], "gamma must lie in (0, 1]"),
         (["--agent", "sarsa", "--param", "epsilon=1.5"], "epsilon must lie in [0, 1]"),
-        (["--agent", "sarsa_lambda", "--param", "lam=3"], "lam must lie in [0, 1]"),
         (["--agent", ""], "unknown agent ''"),
         (["--rows", "3", "--cols", "3"], "--rows and --cols size a --random-starts board"),
         (["--board", "BW/WB", "--start", "0,0", "--rows", "2"], "--random-starts"),

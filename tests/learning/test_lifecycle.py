@@ -11,9 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from learning.lifecycle import RecordLog, RunFolderBusy, RunLock, truncate_record
 from learning.runs import RunFolderError, load_checkpoint, read_episodes
-from learning.training import EpisodeRecord, LearningCurve
+from learning.training import EpisodeRecord
 from minarm_mj.cli import main
 
 LOGIC = ["--backend", "logic", "--agent", "sarsa", "--no-plots", "--json"]
@@ -77,6 +76,8 @@ def test_resume_cuts_the_records_back_and_clears_temporaries(tmp_path: Path, cap
 
 
 def test_truncate_record_keeps_whole_rows_only(tmp_path: Path) -> None:
+    from learning.lifecycle import RecordLog, truncate_record
+
     path = tmp_path / "r.csv"
     path.write_text("a,b\n1,2\n3,4\n5,")
     truncate_record(path, "a,b\n", 1)
@@ -92,6 +93,8 @@ def test_truncate_record_keeps_whole_rows_only(tmp_path: Path) -> None:
 
 
 def test_learning_curve_memory_is_bounded_and_its_means_exact() -> None:
+    from learning.training import LearningCurve
+
     curve = LearningCurve(capacity=8)
     values = [float(i % 7) for i in range(1000)]
     for i, v in enumerate(values):
@@ -152,6 +155,8 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path: Path, capsys) ->
 
 
 def test_lock_is_exclusive_and_released(tmp_path: Path) -> None:
+    from learning.lifecycle import RunFolderBusy, RunLock
+
     first = RunLock(tmp_path / "f")
     first.acquire("test one")
     with pytest.raises(RunFolderBusy, match=r"test one \(pid \d+"):

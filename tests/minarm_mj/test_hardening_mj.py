@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from learning.lifecycle import RunLock
 from minarm_mj.cli import main
 from minarm_mj.experiments.sweep_config import SweepConfigError, parse_plan
 
@@ -122,6 +121,8 @@ def test_sweep_grids_are_capped_before_they_are_enumerated() -> None:
 
 
 def test_a_sweep_folder_in_use_is_refused(tmp_path: Path, capsys) -> None:
+    from learning.lifecycle import RunLock
+
     grid = tmp_path / "g.toml"
     grid.write_text('[[agent]]\nname = "sarsa"\n[[board]]\nspec = "BW"\nstart = [0, 0]\n')
     with RunLock(tmp_path / "out") as lock:
