@@ -13,27 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from minarm_mj.cli import main
+from tests.learning.cli_helpers import cli, one_line_error
 
 LOGIC = ["--backend", "logic", "--no-plots", "--json"]
 # 63 cells: state indices p * 2**63 + mask no longer fit int64
 BIG = "BWWWWWWWW/WWWWWWWWW/WWWWWWWWW/WWWWWWWWB/WWWWWWWWW/WWWWWWWWW/WWWWWWWWB"
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
-def one_line_error(code: int, err: str, *needles: str) -> None:
-    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in err, err
 
 
 @pytest.mark.parametrize("agent", ["sarsa", "sarsa_lambda", "q_learning", "dyna_q", "predictive"])

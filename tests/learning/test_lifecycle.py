@@ -14,17 +14,13 @@ import pytest
 from learning.runs import RunFolderError, load_checkpoint, read_episodes
 from learning.training import EpisodeRecord
 from minarm_mj.cli import main
+from tests.learning.cli_helpers import cli
 
 LOGIC = ["--backend", "logic", "--agent", "sarsa", "--no-plots", "--json"]
 
 
 def train(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        code = main(["train", *args])
-    except SystemExit as exc:  # argparse's own refusals
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return cli(capsys, "train", *args)
 
 
 def written_bytes() -> int:

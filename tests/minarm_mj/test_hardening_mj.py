@@ -10,26 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from minarm_mj.cli import main
 from minarm_mj.experiments.sweep_config import SweepConfigError, parse_plan
+from tests.learning.cli_helpers import cli, one_line_error
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL_INFO = [sys.executable, "-m", "minarm_mj.cli", "model", "--info"]
-
-
-def cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
-def one_line_error(code: int, err: str, *needles: str) -> None:
-    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in err, err
 
 
 @pytest.fixture

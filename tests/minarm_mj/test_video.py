@@ -101,7 +101,7 @@ def test_a_folder_that_is_not_a_run_is_a_one_line_error(run, tmp_path, capsys):
         assert main(["render", str(folder)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("minarm render: error:") and err.count("\n") == 1, err
-        assert "not a run folder" in err or "bad board, start" in err, err
+        assert "not a run folder" in err or "start must be null" in err, err
 
 
 def test_overlay_text_draws_into_the_frame():
