@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from minarm_mj.commands.train import folder_argument
 from minarm_mj.experiments.report import CURVE_METRICS, build_report
 
 NAME = "report"
@@ -16,7 +17,10 @@ HELP = "Figures (PNG) and a self-contained HTML page from a sweep folder or any 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", type=Path, metavar="DIR", help="a sweep folder (or run folders)")
     parser.add_argument(
-        "--out", type=Path, metavar="OUT", help="where to write the report (default DIR/report)"
+        "--out",
+        type=folder_argument,
+        metavar="OUT",
+        help="where to write the report (default DIR/report)",
     )
     parser.add_argument(
         "--metric",

@@ -9,10 +9,10 @@ import contextlib
 import io
 import json
 import sys
-from pathlib import Path
 
 from minarm_mj.cli import build_parser
 from minarm_mj.commands.render import parse_size
+from minarm_mj.commands.train import folder_argument
 from minarm_mj.video import VideoSettings
 
 NAME = "run"
@@ -21,7 +21,10 @@ HELP = "The main job: train on the simulated arm (paper defaults), render the gr
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--out", type=Path, metavar="RUN_DIR", help="run folder (default runs/<date>-<time>)"
+        "--out",
+        type=folder_argument,
+        metavar="RUN_DIR",
+        help="run folder (default runs/<date>-<time>)",
     )
     parser.add_argument("--agent", help="learner (default predictive)")
     parser.add_argument("--actions", type=int, metavar="K", help="real actions (default 1000)")

@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from minarm_mj.commands.train import folder_argument
 from minarm_mj.experiments.sweep import result_json, run_sweep
 from minarm_mj.experiments.sweep_config import load_plan
 
@@ -35,7 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="parallel runs (local pool size, or CPUs of a local Ray instance; default: all cores)",
     )
     parser.add_argument(
-        "--out", type=Path, default=Path("out/sweep"), metavar="DIR", help="sweep folder"
+        "--out",
+        type=folder_argument,
+        default=Path("out/sweep"),
+        metavar="DIR",
+        help="sweep folder (default out/sweep)",
     )
     parser.add_argument(
         "--resume", action="store_true", help="go on in DIR: finished runs are skipped"

@@ -115,3 +115,12 @@ def test_a_sweep_folder_in_use_is_refused(tmp_path: Path, capsys) -> None:
         code, _, err = cli(capsys, "sweep", str(grid), "--out", str(tmp_path / "out"))
     one_line_error(code, err, "in use by another sweep")
     assert not (tmp_path / "out" / "sweep.json").exists()
+
+
+@pytest.mark.parametrize("command", [["run"], ["sweep", "grid.toml"], ["report", "."]])
+def test_an_empty_out_is_refused_everywhere(command, tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "grid.toml").write_text('[[agent]]\nname = "sarsa"\n[[board]]\nspec = "BW"\n')
+    code, _, err = cli(capsys, *command, "--out", "")
+    one_line_error(code, err, "current folder")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.toml"]
