@@ -17,9 +17,10 @@ import random
 import statistics
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 import numpy as np
 
@@ -387,3 +388,37 @@ def first_stable(flips: Sequence[int], hold: int, total: int) -> int | None:
         if (off is None and total >= on + hold) or (off is not None and off > on + hold):
             return on
     return None
+
+
+def run_summary(trainer: Trainer, wall_s: float) -> dict[str, Any]:
+    """What a run's summary.json says about its learning: counts, protocol (a) from the
+    check start (first optimal, greedy path and return against the optimum), protocol (b)
+    on random starts where the board is small enough, and compute per real action."""
+    loop, board, agent, check = trainer.loop, trainer.board, trainer.agent, trainer.check_start
+    out: dict[str, Any] = {
+        "real_actions": loop.real_actions,
+        "episodes": loop.episodes,
+        "first_optimal": trainer.first_optimal if check is not None else None,
+        "greedy_path": None,
+        "greedy_return": None,
+        "optimal_return": None,
+        "greedy_optimal": None,
+        "fraction_optimal": None,
+        "compute_ms_per_action": 1e3 * loop.compute_s / max(loop.real_actions, 1),
+        "wall_s": wall_s,
+    }
+    if check is not None:
+        path = greedy_path(agent, board, check, trainer.v_b)
+        out["greedy_path"] = _cells(board, [check.position, *path.cells])
+        out["greedy_return"] = path.ret if path.done else None
+        out["optimal_return"] = optimal_return(board, check, trainer.v_b)
+        out["greedy_optimal"] = trainer.optimal_now
+    if trainer.start is None:
+        n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
+        if n_valid <= MAX_FRACTION_STATES:
+            out["fraction_optimal"] = fraction_optimal(agent, board, trainer.v_b)
+    return out
+
+
+def _cells(board: Board, cells: Iterable[int]) -> list[list[int]]:
+    return [list(board.rc(int(c))) for c in cells]

@@ -33,14 +33,7 @@ from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError,
 from learning.environment import Environment, LogicBoard
 from learning.lifecycle import RunFolder
 from learning.runs import provenance
-from learning.training import (
-    MAX_FRACTION_STATES,
-    EpisodeRecord,
-    Trainer,
-    fraction_optimal,
-    greedy_path,
-    optimal_return,
-)
+from learning.training import EpisodeRecord, Trainer, run_summary
 from minarm_mj.cli import UsageError
 
 NAME = "train"
@@ -166,7 +159,10 @@ def parse_params(items: list[str]) -> dict[str, Any]:
 
 def _setup(args: argparse.Namespace) -> tuple[Board, State | None]:
     """The board and the fixed start (None for random starts), validated."""
+    sized = args.rows is not None or args.cols is not None
     if args.random_starts:
+        if args.board and sized:
+            raise UsageError("give --board SPEC or --rows and --cols, not both (the spec sizes it)")
         if args.board:
             board = Board.from_spec(args.board)
         elif args.rows is not None and args.cols is not None:
@@ -188,7 +184,7 @@ def _setup(args: argparse.Namespace) -> tuple[Board, State | None]:
                     f"board {args.board!r} has no black cell besides the start cell"
                 )
         return board, check
-    if args.rows is not None or args.cols is not None:
+    if sized:
         raise UsageError(
             "--rows and --cols size a --random-starts board; otherwise --board sets the size"
         )
@@ -338,37 +334,6 @@ def _stop_on_signals(trainer: Trainer) -> Iterator[list[int]]:
             signal.signal(s, h)
 
 
-def _cells(board: Board, cells: Any) -> list[list[int]]:
-    return [list(board.rc(int(c))) for c in cells]
-
-
-def summary(trainer: Trainer, agent: Agent, check: State | None, wall_s: float) -> dict[str, Any]:
-    loop, board = trainer.loop, trainer.board
-    out: dict[str, Any] = {
-        "real_actions": loop.real_actions,
-        "episodes": loop.episodes,
-        "first_optimal": trainer.first_optimal if trainer.check_start is not None else None,
-        "greedy_path": None,
-        "greedy_return": None,
-        "optimal_return": None,
-        "greedy_optimal": None,
-        "fraction_optimal": None,
-        "compute_ms_per_action": 1e3 * loop.compute_s / max(loop.real_actions, 1),
-        "wall_s": wall_s,
-    }
-    if check is not None:
-        path = greedy_path(agent, board, check, trainer.v_b)
-        out["greedy_path"] = _cells(board, [check.position, *path.cells])
-        out["greedy_return"] = path.ret if path.done else None
-        out["optimal_return"] = optimal_return(board, check, trainer.v_b)
-        out["greedy_optimal"] = trainer.optimal_now
-    if trainer.start is None:
-        n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
-        if n_valid <= MAX_FRACTION_STATES:
-            out["fraction_optimal"] = fraction_optimal(agent, board, trainer.v_b)
-    return out
-
-
 def _arm_summary(folder: Path) -> dict[str, Any]:
     from minarm_mj.moves import MOVES, read_moves
 
@@ -505,7 +470,7 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
             close_bar()
     train_s = time.perf_counter() - t0
     run.finish(trainer.agent, trainer.loop)
-    result = summary(trainer, trainer.agent, trainer.check_start, train_s)
+    result = run_summary(trainer, train_s)
     result.update(agent=trainer.agent.name, seed=config["seed"], backend=config["backend"])
     result["wall_ms_per_action"] = 1e3 * train_s / max(trainer.loop.real_actions - done_before, 1)
     result["checkpoints"] = run.checkpoints  # this process's, the final one included

@@ -72,6 +72,7 @@ def test_a_huge_board_is_refused_before_it_allocates(tmp_path, capsys):
         (["--agent", ""], "unknown agent ''"),
         (["--rows", "3", "--cols", "3"], "--rows and --cols size a --random-starts board"),
         (["--board", "BW/WB", "--start", "0,0", "--rows", "2"], "--random-starts"),
+        (["--random-starts", "--board", "BW/WB", "--cols", "5"], "not both"),
     ],
 )
 def test_values_that_cannot_work_are_refused(args, needle, tmp_path, capsys):
