@@ -15,8 +15,9 @@ are `learning.runs`'; this module decides when what is written, so that:
   checkpoint that counts them, and the checkpoint is written (fsync'd records, then the
   NPZ by temp file + rename) by a thread of its own while training goes on, one at a time
   and in order (`CheckpointWriter`). A SIGKILL during a write leaves the previous one.
-- a new run is resumable from its first moment: its first checkpoint comes before
-  config.json, which marks the folder as holding a run.
+- a run is resumable from its first moment: a process's first checkpoint comes before it
+  writes config.json (which marks the folder as holding a run, and records what a resume
+  changed), so a checkpoint and the config it belongs to never disagree.
 
 A command builds everything that can fail on bad input first, then `RunFolder.create` or
 `RunFolder.resume`, `begin`, `attach` (to a `Trainer`), the training itself and `finish`;
@@ -280,7 +281,7 @@ class RunFolder:
         self.checkpoints = 0
         self.checkpoint_s = 0.0  # training-thread time spent on checkpoints (waits included)
         self._made_folder = False
-        self._config_written = checkpoint is not None
+        self._config_written = False  # config.json follows this process's first checkpoint
 
     # opening ------------------------------------------------------------------------------
 
@@ -358,7 +359,7 @@ class RunFolder:
 
     def checkpoint(self, agent: Agent, loop: LoopState) -> None:
         """Records to the OS, then the checkpoint that counts them (ended episodes only),
-        written by the writer thread; a new run's config.json follows its first one."""
+        written by the writer thread; config.json follows this process's first one."""
         t0 = time.perf_counter()
         logs = [log for log in (self.episodes, *self.action_logs.values()) if log is not None]
         for log in logs:

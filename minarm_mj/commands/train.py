@@ -462,8 +462,7 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
     close_bar = _progress(run, trainer, until)
     with _stop_on_signals(trainer) as caught:
         try:
-            if run.resumed is None:
-                run.checkpoint(trainer.agent, trainer.loop)  # resumable from its first moment
+            run.checkpoint(trainer.agent, trainer.loop)  # then config.json: see RunFolder
             t0 = time.perf_counter()
             trainer.run(until)
         finally:

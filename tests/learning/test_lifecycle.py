@@ -69,6 +69,10 @@ def test_resume_cuts_the_records_back_and_clears_temporaries(tmp_path: Path, cap
     assert not stale.exists()
     assert (cut / "episodes.csv").read_bytes() == (full / "episodes.csv").read_bytes()
     assert json.loads(out)["real_actions"] == 3000
+    # the new length is the run's own now: a plain resume goes no further
+    assert json.loads((cut / "config.json").read_text())["actions"] == 3000
+    code, out, err = train(capsys, "--resume", str(cut), "--json")
+    assert code == 0 and json.loads(out)["real_actions"] == 3000, err
 
 
 def test_truncate_record_keeps_whole_rows_only(tmp_path: Path) -> None:
