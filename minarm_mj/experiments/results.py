@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from learning.runs import CONFIG, SUMMARY, RunFolderError, read_json, write_atomic, write_json
-from minarm_mj.sweep_config import SweepPlan, run_dir
+from minarm_mj.experiments.sweep_config import SweepPlan, run_dir
 
 ERROR, LOG = "error.json", "train.log"
 RESULTS_CSV, SUMMARY_JSON = "results.csv", "summary.json"
@@ -73,18 +73,6 @@ class RunRow:
 
         data = {"cell": self.cell, "seed": self.seed, "status": self.status, **self.values}
         return [text(data.get(k)) for k in CSV_FIELDS]
-
-
-def finished(folder: Path) -> bool:
-    """A summary.json that train wrote at the end of its K real actions.
-
-    A run stopped by a signal writes one too, marked interrupted; the sweep deletes it, but
-    a second signal can kill the worker first, and such a run must not count as done.
-    """
-    try:
-        return (folder / SUMMARY).is_file() and not read_json(folder / SUMMARY).get("interrupted")
-    except RunFolderError:
-        return False
 
 
 def read_run(folder: Path, cell: str, seed: int) -> RunRow:
