@@ -12,7 +12,6 @@ loop then scores greedy policies against that task instead of TASK.md's default.
 
 from __future__ import annotations
 
-import random
 from typing import Protocol, runtime_checkable
 
 from learning.board import Board, State
@@ -39,11 +38,18 @@ class LogicBoard:
     """The task's transition and reward (TASK.md) in plain Python, for speed.
 
     `task` swaps in a cost table or slipping moves (`learning.task`); `v_b` then comes from
-    it. `seed` seeds the slip draws, the only randomness a logic board has.
+    it. Slips, the only randomness a logic board has, are drawn from (`seed`, the count of
+    real actions answered): `steps` starts at `step` (a resumed run's real actions).
     """
 
     def __init__(
-        self, board: Board, v_b: float | None = None, *, task: Task | None = None, seed: int = 0
+        self,
+        board: Board,
+        v_b: float | None = None,
+        *,
+        task: Task | None = None,
+        seed: int = 0,
+        step: int = 0,
     ) -> None:
         task = task_for(board, v_b, task)
         self.board = board
@@ -51,7 +57,8 @@ class LogicBoard:
         self.v_b = task.v_b
         self._sq = task.cost_rows
         self._n = board.n_cells
-        self.rng = random.Random(seed) if task.slip > 0 else None  # seeding costs ~5 us
+        self.seed, self.steps = int(seed), int(step)
+        self._slips = task.slip > 0
         self.state = board.reset(0) if board.black else State(0, 0)
 
     def reset(self, state: State) -> State:
@@ -65,8 +72,9 @@ class LogicBoard:
     def step(self, action: int) -> tuple[State, float, bool]:
         if not 0 <= action < self._n:
             raise ValueError(f"action {action} is not a cell of the board")
-        if self.rng is not None:
-            action = self.task.landed(action, self.rng)
+        if self._slips:
+            action = self.task.landed(action, self.seed, self.steps)
+        self.steps += 1
         p, black = self.state
         bit = 1 << action
         r = -self._sq[p][action] if black & bit else -self.v_b

@@ -6,11 +6,16 @@ with the pointer cell (`position`, Discrete(n)) and the black cells (`board`,
 MultiBinary(n)); action: the target cell, Discrete(n). It wraps any `Environment` back end
 (the logic board by default), so a MuJoCo or hardware back end gets the same API for free;
 the training loop drives the back end directly, without dict observations.
+
+Task variants as keyword arguments: `cost_table` (a CSV path or an n x n array, see
+`learning.task`) and `slip`; slips are drawn from the seed of the last `reset(seed=...)`
+(0 before any) and the real actions since, so a seeded episode sequence is reproducible.
 """
 
 from __future__ import annotations
 
 import random
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -20,6 +25,7 @@ from gymnasium import spaces
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State, parse_start
 from learning.environment import Environment, LogicBoard
 from learning.metrics import episode_metrics
+from learning.task import Task, check_cost_table, read_cost_table
 from learning.training import random_start
 
 ENV_ID = "minarm/Checkerboard-v0"
@@ -46,6 +52,8 @@ class CheckerboardEnv(gym.Env[dict[str, Any], np.int64]):
         v_b: float | None = None,
         core: Environment | None = None,
         render_mode: str | None = None,
+        cost_table: str | Path | np.ndarray | None = None,
+        slip: float = 0.0,
     ) -> None:
         if core is not None:
             geometry = core.board
@@ -61,7 +69,12 @@ class CheckerboardEnv(gym.Env[dict[str, Any], np.int64]):
                 start = CONFIG_A_START
         else:
             raise BoardSpecError("CheckerboardEnv needs rows and cols together")
-        self.core: Environment = core if core is not None else LogicBoard(geometry, v_b)
+        if core is None:
+            task = Task.make(geometry, v_b, cost=cost_table_of(cost_table, geometry), slip=slip)
+            core = LogicBoard(geometry, task=task)
+        elif cost_table is not None or slip:
+            raise ValueError("with a core, give the task variant to the core's constructor")
+        self.core: Environment = core
         self.geometry = geometry
         self.random_starts = random_starts
         self.fixed_start: State | None = None
@@ -104,6 +117,8 @@ class CheckerboardEnv(gym.Env[dict[str, Any], np.int64]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         super().reset(seed=seed)
+        if seed is not None and hasattr(self.core, "steps"):
+            self.core.seed, self.core.steps = int(seed), 0  # type: ignore[attr-defined]
         options = options or {}
         if "state" in options:
             p, mask = (int(x) for x in options["state"])
@@ -143,3 +158,12 @@ class CheckerboardEnv(gym.Env[dict[str, Any], np.int64]):
         r, c = self.geometry.rc(self._state.position)
         rows[r] = rows[r][:c] + "*" + rows[r][c + 1 :]
         return "\n".join(rows)
+
+
+def cost_table_of(table: str | Path | np.ndarray | None, board: Board) -> np.ndarray | None:
+    """A cost table given as a CSV path or an array, checked against the board."""
+    if table is None:
+        return None
+    if isinstance(table, str | Path):
+        return read_cost_table(Path(table), board)
+    return check_cost_table(table, board)

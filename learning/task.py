@@ -15,11 +15,13 @@ the training loop's optimum checks use it to know the truth.
 
 from __future__ import annotations
 
+import hashlib
 import math
-import random
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cache, cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +29,7 @@ from learning.board import Board, BoardSpecError
 from learning.reward import default_v_b
 
 COST_SOURCES = ("eq9", "table", "arm-time")
+TABLE_FILE = "cost_table.csv"  # a run folder's copy of its cost table
 
 
 class CostTableError(ValueError):
@@ -133,12 +136,14 @@ class Task:
         w.setflags(write=False)
         return w
 
-    def landed(self, action: int, rng: random.Random) -> int:
-        """The cell a real action sent to `action` lands on (draws only when slip > 0)."""
-        if self.slip == 0.0 or rng.random() >= self.slip:
+    def landed(self, action: int, seed: int, step: int) -> int:
+        """The cell the `step`-th real action (from 0) of a run seeded `seed` lands on when
+        sent to `action`. A pure function of (seed, step, action): a resumed run draws the
+        slips the uninterrupted one would have, with nothing to checkpoint but the count."""
+        if self.slip == 0.0 or unit_draw(seed, step, 0) >= self.slip:
             return action
         near = self.neighbours[action]
-        return near[rng.randrange(len(near))] if near else action
+        return near[int(unit_draw(seed, step, 1) * len(near))] if near else action
 
     def describe(self) -> dict[str, object]:
         """The task as JSON-able fields (the table itself goes to a CSV file)."""
@@ -163,6 +168,30 @@ def task_for(board: Board, v_b: float | None, task: Task | None) -> Task:
 @cache
 def _default_task(rows: int, cols: int, v_b: float | None) -> Task:
     return Task.make(Board(rows, cols), v_b)
+
+
+_MASK = (1 << 64) - 1
+
+
+def _splitmix64(x: int) -> int:
+    """One step of SplitMix64 (Steele, Lea and Flood 2014): a well-mixed 64-bit hash."""
+    x = (x + 0x9E3779B97F4A7C15) & _MASK
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK
+    return x ^ (x >> 31)
+
+
+def unit_draw(seed: int, step: int, stream: int) -> float:
+    """A uniform number in [0, 1) from (seed, step, stream) alone (counter-based)."""
+    x = 0
+    seed = int(seed)
+    while True:  # fold seeds of any size, 64 bits at a time
+        x = _splitmix64(x ^ (seed & _MASK))
+        seed >>= 64
+        if not seed:
+            break
+    x = _splitmix64(_splitmix64(x ^ int(step)) ^ int(stream))
+    return (x >> 11) / float(1 << 53)
 
 
 def check_cost_table(cost: np.ndarray, board: Board, name: str = "cost table") -> np.ndarray:
@@ -224,6 +253,41 @@ def read_cost_table(path: Path, board: Board) -> np.ndarray:
 def format_cost_table(cost: np.ndarray) -> str:
     """The CSV text `parse_cost_table` reads back bit for bit (floats written with repr)."""
     return "".join(",".join(repr(float(x)) for x in row) + "\n" for row in np.asarray(cost))
+
+
+def table_digest(cost: np.ndarray) -> str:
+    """SHA-256 of the table's CSV text: a run folder's table must be the one it ran on."""
+    return hashlib.sha256(format_cost_table(cost).encode()).hexdigest()
+
+
+def task_fields(task: Task) -> dict[str, object]:
+    """A run config's task fields (`task_from_config` reads them back): the cost source,
+    the slip and, for a table, the file in the run folder that holds it and its digest."""
+    table = task.cost_source != "eq9"
+    return {
+        "cost": task.cost_source,
+        "slip": task.slip,
+        "cost_table": TABLE_FILE if table else None,
+        "cost_table_sha256": table_digest(task.cost) if table else None,
+    }
+
+
+def task_from_config(config: Mapping[str, Any], board: Board, folder: Path) -> Task:
+    """The task a run config describes (runs from before task variants: eq. 9, no slip)."""
+    source = config.get("cost", "eq9")
+    slip = config.get("slip", 0.0)
+    if source not in COST_SOURCES:
+        raise CostTableError(f"{folder}: cost must be one of {', '.join(COST_SOURCES)}")
+    if isinstance(slip, bool) or not isinstance(slip, int | float):
+        raise CostTableError(f"{folder}: slip must be a number, got {slip!r}")
+    cost = None
+    if source != "eq9":
+        if config.get("cost_table") != TABLE_FILE:
+            raise CostTableError(f"{folder}: cost_table must be {TABLE_FILE!r}")
+        cost = read_cost_table(Path(folder) / TABLE_FILE, board)
+        if table_digest(cost) != config.get("cost_table_sha256"):
+            raise CostTableError(f"{Path(folder) / TABLE_FILE}: not the table this run used")
+    return Task.make(board, config.get("v_b"), cost=cost, slip=slip, cost_source=source)
 
 
 def random_cost_table(

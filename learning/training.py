@@ -480,8 +480,13 @@ def first_stable(flips: Sequence[int], hold: int, total: int) -> int | None:
 def run_summary(trainer: Trainer, wall_s: float) -> dict[str, Any]:
     """What a run's summary.json says about its learning: counts, protocol (a) from the
     check start (first optimal, greedy path and return against the optimum), protocol (b)
-    on random starts where the board is small enough, and compute per real action."""
+    on random starts where the board is small enough, and compute per real action.
+
+    On the run's task: with slipping moves the greedy path is the one intended (no move
+    slipping) and greedy_return the greedy policy's exact expected return (None if it may
+    never finish), to compare with the expected optimum, as the run's checks did."""
     loop, board, agent, check = trainer.loop, trainer.board, trainer.agent, trainer.check_start
+    task = trainer.task
     out: dict[str, Any] = {
         "real_actions": loop.real_actions,
         "episodes": loop.episodes,
@@ -495,15 +500,20 @@ def run_summary(trainer: Trainer, wall_s: float) -> dict[str, Any]:
         "wall_s": wall_s,
     }
     if check is not None:
-        path = greedy_path(agent, board, check, trainer.v_b)
+        path = greedy_path(agent, board, check, trainer.v_b, task=task)
         out["greedy_path"] = _cells(board, [check.position, *path.cells])
         out["greedy_return"] = path.ret if path.done else None
-        out["optimal_return"] = optimal_return(board, check, trainer.v_b)
+        if task is not None and not task.deterministic:
+            expected = greedy_policy_values(agent, task, check.black).value(check)
+            out["greedy_return"] = expected if np.isfinite(expected) else None
+        out["optimal_return"] = optimal_return(board, check, trainer.v_b, task)
         out["greedy_optimal"] = trainer.optimal_now
     if trainer.start is None:
         n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
         if n_valid <= MAX_FRACTION_STATES:
-            out["fraction_optimal"] = fraction_optimal(agent, board, trainer.v_b)
+            out["fraction_optimal"] = fraction_optimal(agent, board, trainer.v_b, task)
+    if task is not None and not task.is_default:
+        out["task"] = task.describe()
     return out
 
 

@@ -15,22 +15,24 @@ drawn 4-neighbour with probability P); what was touched still decides the state.
 `reset` is free, as on the paper's robot: the arm is put at rest above the start cell with
 a full physics reset, so every episode is bitwise reproducible from its start state.
 
-`ArmCheckerboardEnv` is `learning.gym_env.CheckerboardEnv` (same spaces, options and info) on this
-back end, with `render_mode="rgb_array"`; registered as "minarm/ArmCheckerboard-v0".
+`ArmCheckerboardEnv` is `learning.gym_env.CheckerboardEnv` (same spaces, options, info and
+task variants, plus `cost="arm-time"`: the arm's own move times) on this back end, with
+`render_mode="rgb_array"`; registered as "minarm/ArmCheckerboard-v0".
 """
 
 from __future__ import annotations
 
-import random
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from learning.board import Board, BoardSpecError, State
-from learning.gym_env import CheckerboardEnv
+from learning.gym_env import CheckerboardEnv, cost_table_of
 from learning.task import Task, task_for
+from minarm_mj.arm_time import arm_time_cost
 from minarm_mj.render import make_renderer, render_rgb
 from minarm_mj.scene import BoardLayout, Scene, build_scene
 from minarm_mj.simulator import DEFAULT_CONTROL_HZ, DEFAULT_MOVE_TIME, CellMove, Simulator, Tick
@@ -53,12 +55,13 @@ class ArmEnv:
         on_move: MoveCallback | None = None,
         task: Task | None = None,
         seed: int = 0,
+        step: int = 0,
     ) -> None:
         self.board = board
         task = task_for(board, v_b, task)
         self.task = task
         self.v_b = task.v_b
-        self.rng = random.Random(seed) if task.slip > 0 else None  # slip draws only
+        self.seed, self.steps = int(seed), int(step)  # slips: as on the logic board
         if scene is None:
             scene = build_scene(BoardLayout(board.rows, board.cols))
         if (scene.layout.rows, scene.layout.cols) != (board.rows, board.cols):
@@ -91,7 +94,8 @@ class ArmEnv:
     def step(self, action: int) -> tuple[State, float, bool]:
         if not 0 <= action < self._n:
             raise ValueError(f"action {action} is not a cell of the board")
-        target = action if self.rng is None else self.task.landed(action, self.rng)
+        target = self.task.landed(action, self.seed, self.steps)
+        self.steps += 1
         move = self.sim.execute_cell(target, on_tick=self.on_tick)
         self.last_move = move
         self.sim_time += move.move_time
@@ -130,11 +134,24 @@ class ArmCheckerboardEnv(CheckerboardEnv):
         render_mode: str | None = None,
         width: int = 640,
         height: int = 480,
+        cost: str = "eq9",
+        cost_table: str | Path | np.ndarray | None = None,
+        slip: float = 0.0,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         geometry = board if isinstance(board, Board) else Board.from_spec(board or "")
-        core = ArmEnv(geometry, v_b, move_time=move_time, control_hz=control_hz)
+        scene = build_scene(BoardLayout(geometry.rows, geometry.cols))
+        if cost == "arm-time":
+            if cost_table is not None:
+                raise ValueError('give cost="arm-time" or a cost_table, not both')
+            table, source = arm_time_cost(scene, move_time=move_time, control_hz=control_hz), cost
+        elif cost == "eq9":
+            table, source = cost_table_of(cost_table, geometry), None
+        else:
+            raise ValueError(f'cost must be "eq9" or "arm-time", got {cost!r}')
+        task = Task.make(geometry, v_b, cost=table, slip=slip, cost_source=source)
+        core = ArmEnv(geometry, scene=scene, move_time=move_time, control_hz=control_hz, task=task)
         super().__init__(
             geometry,
             None if random_starts else start,

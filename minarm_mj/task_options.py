@@ -32,14 +32,12 @@ def add_task_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--cost",
         choices=COSTS,
-        default="eq9",
         help="eq9: squared step (default); arm-time: the simulated arm's move time between "
         "every pair of cells, scaled to eq. 9's mean",
     )
     group.add_argument(
         "--slip",
         type=float,
-        default=0.0,
         metavar="P",
         help="each real action lands on a random 4-neighbour of its target with "
         "probability P (default 0)",
@@ -56,16 +54,17 @@ def task_from_args(
     control_hz: float = DEFAULT_CONTROL_HZ,
 ) -> Task:
     """The task the options describe (eq. 9 and no slip when none is given)."""
-    if args.cost_table and args.cost != "eq9":
+    if args.cost_table is not None and args.cost not in (None, "eq9"):
         raise UsageError("give --cost-table or --cost arm-time, not both")
-    if not (math.isfinite(args.slip) and 0.0 <= args.slip < 1.0):
-        raise UsageError(f"--slip must lie in [0, 1), got {args.slip}")
+    slip = 0.0 if args.slip is None else args.slip
+    if not (math.isfinite(slip) and 0.0 <= slip < 1.0):
+        raise UsageError(f"--slip must lie in [0, 1), got {slip}")
     cost, source = None, None
-    if args.cost_table:
+    if args.cost_table is not None:
         cost, source = read_cost_table(args.cost_table, board), "table"
     elif args.cost == "arm-time":
         cost, source = arm_time_table(board, layout, move_time, control_hz), "arm-time"
-    return Task.make(board, v_b, cost=cost, slip=args.slip, cost_source=source)
+    return Task.make(board, v_b, cost=cost, slip=slip, cost_source=source)
 
 
 def arm_time_table(
@@ -78,9 +77,10 @@ def arm_time_table(
         raise UsageError(f"the arm's board is {layout.rows}x{layout.cols}, not the task's")
 
     def progress(i: int, n: int) -> None:
-        print(f"\rarm-time: moves from cell {i + 1}/{n} measured", end="", file=sys.stderr)
+        if sys.stderr.isatty():
+            print(f"\rarm-time: moves from cell {i + 1}/{n} measured", end="", file=sys.stderr)
         if i + 1 == n:
-            print(file=sys.stderr)
+            print(f"\rarm-time: the moves between all {n} cells measured", file=sys.stderr)
 
     return arm_time_cost(
         build_scene(layout),

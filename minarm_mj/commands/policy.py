@@ -1,4 +1,8 @@
-"""`minarm policy`: the greedy path of a trained agent from any valid start."""
+"""`minarm policy`: the greedy path of a trained agent from any valid start.
+
+Scored on the run's own task (cost table, slip); with slipping moves the path shown is the
+intended one and "optimal" compares the greedy policy's expected return with the optimum.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,14 @@ from learning.board import Board, BoardSpecError, parse_start
 from learning.metrics import episode_metrics
 from learning.reward import default_v_b
 from learning.runs import load_agent
-from learning.training import greedy_path, is_optimal, optimal_return
+from learning.task import task_from_config
+from learning.training import (
+    close_to,
+    greedy_path,
+    greedy_policy_values,
+    is_optimal,
+    optimal_return,
+)
 from minarm_mj.cli import UsageError
 
 NAME = "policy"
@@ -40,8 +51,9 @@ def run(args: argparse.Namespace) -> int:
             f"a {board.rows}x{board.cols} one"
         )
     v_b = float(config.get("v_b", default_v_b(board)))  # load_agent checked its type
-    path = greedy_path(agent, board, start, v_b)
-    best = optimal_return(board, start, v_b)
+    task = task_from_config({**config, "v_b": v_b}, board, args.run_dir)
+    path = greedy_path(agent, board, start, v_b, task=task)
+    best = optimal_return(board, start, v_b, task)
     n_s, l_t = episode_metrics(board, start, path.cells)
     result = {
         "agent": agent.name,
@@ -53,6 +65,10 @@ def run(args: argparse.Namespace) -> int:
         "n_s": n_s,
         "l_t": l_t,
     }
+    if task.slip > 0:
+        expected = greedy_policy_values(agent, task, start.black).value(start)
+        result["expected_return"] = expected if expected > float("-inf") else None
+        result["optimal"] = close_to(expected, best)
     if args.json:
         print(json.dumps(result))
     else:

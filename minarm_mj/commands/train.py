@@ -11,8 +11,10 @@ last checkpoint, so a SIGKILL loses at most the actions since then.
 
 This module is the command line only: options to a config (`new_config`: every option is
 checked here, before anything is written), the back end (`_make_env`), the progress bar
-and plots. The folder's life cycle (lock, records, checkpoints, resume, finish) is
-`learning.lifecycle.RunFolder`'s.
+and plots. Task variants (`--cost-table`, `--cost arm-time`, `--slip`; `learning.task`)
+go into config.json, and a cost table into the run folder as cost_table.csv, so a run can
+be resumed or repeated from its folder alone. The folder's life cycle (lock, records,
+checkpoints, resume, finish) is `learning.lifecycle.RunFolder`'s.
 """
 
 from __future__ import annotations
@@ -32,9 +34,11 @@ from learning.agents import AGENTS, Agent, make_agent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State, parse_start
 from learning.environment import Environment, LogicBoard
 from learning.lifecycle import RunFolder
-from learning.runs import provenance
+from learning.runs import provenance, write_atomic
+from learning.task import TABLE_FILE, Task, format_cost_table, task_fields, task_from_config
 from learning.training import EpisodeRecord, Trainer, run_summary
 from minarm_mj.cli import UsageError
+from minarm_mj.task_options import add_task_arguments, task_from_args
 
 NAME = "train"
 HELP = "Train a learner for K real actions (the simulated arm by default); write a run folder."
@@ -65,6 +69,9 @@ RUN_OPTIONS = (
     "out",
     "move_time",
     "control_hz",
+    "cost_table",
+    "cost",
+    "slip",
 )
 
 
@@ -135,6 +142,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="do not draw the plots")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_task_arguments(parser)
 
 
 def folder_argument(text: str) -> Path:
@@ -207,8 +215,8 @@ def _positive(name: str, value: float) -> float:
     return float(value)
 
 
-def new_config(args: argparse.Namespace) -> dict[str, Any]:
-    """The run's config.json from the command line (defaults filled in)."""
+def new_config(args: argparse.Namespace) -> tuple[dict[str, Any], Task]:
+    """The run's config.json from the command line (defaults filled in), and its task."""
     board, start = _setup(args)
     seed = 0 if args.seed is None else args.seed
     if seed < 0:
@@ -246,20 +254,28 @@ def new_config(args: argparse.Namespace) -> dict[str, Any]:
         )
     elif args.move_time is not None or args.control_hz is not None:
         raise UsageError("--move-time and --control-hz apply to the mujoco back end only")
-    return config
+    timing = {k: config[k] for k in ("move_time", "control_hz") if k in config}
+    task = task_from_args(args, board, config["v_b"], **timing)
+    config.update(task_fields(task))
+    return config, task
 
 
-def _make_env(config: dict[str, Any], board: Board) -> Environment:
-    """The one place a back end is built; a clamped control rate is recorded as used."""
+def _make_env(config: dict[str, Any], board: Board, folder: Path, step: int) -> Environment:
+    """The one place a back end is built, on the run's task (slips drawn from the seed and
+    the `step` real actions already taken); a clamped control rate is recorded as used."""
+    task = task_from_config(config, board, folder)
+    seed = config["seed"]
     if config["backend"] == "logic":
-        return LogicBoard(board, config["v_b"])
+        return LogicBoard(board, task=task, seed=seed, step=step)
     from minarm_mj.arm_env import ArmEnv
 
     arm = ArmEnv(
         board,
-        config["v_b"],
         move_time=float(config["move_time"]),
         control_hz=float(config["control_hz"]),
+        task=task,
+        seed=seed,
+        step=step,
     )
     used = 1.0 / arm.sim.control_period  # whole physics steps per setpoint
     if abs(used - config["control_hz"]) > 1e-9 * used:
@@ -301,9 +317,13 @@ def _open(args: argparse.Namespace) -> RunFolder:
         "checkpoint_seconds": DEFAULT_CHECKPOINT_SECONDS,
     }
     if args.resume is None:
-        config = {**new_config(args), **defaults, **changes}
+        config, task = new_config(args)
+        config = {**config, **defaults, **changes}
         folder = args.out if args.out is not None else _fresh_folder()
-        return RunFolder.create(folder, config)
+        run = RunFolder.create(folder, config)
+        if config["cost_table"] is not None:  # before config.json marks the folder a run
+            write_atomic(run.folder / TABLE_FILE, format_cost_table(task.cost).encode())
+        return run
     given = [f"--{o.replace('_', '-')}" for o in RUN_OPTIONS if getattr(args, o) is not None]
     if given:
         raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
@@ -450,7 +470,8 @@ def run(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
     config = run.config
     board = Board.from_spec(config["board"])
-    trainer = _trainer(run, _make_env(config, board))
+    step = 0 if run.resumed is None else run.resumed.loop.real_actions
+    trainer = _trainer(run, _make_env(config, board, run.folder, step))
     q_before = make_agent(
         config["agent"], board, config["seed"], **config["agent_params"]
     ).q_matrix()

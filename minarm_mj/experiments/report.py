@@ -61,11 +61,15 @@ def learner_label(config: dict[str, Any]) -> str:
 
 
 def board_label(config: dict[str, Any]) -> tuple[str, tuple[int, int]]:
+    """The board, and the task variant when it is not TASK.md's: runs on other costs or
+    with slipping moves are another sample."""
     rows, cols = int(config.get("rows", 0)), int(config.get("cols", 0))
+    task = "" if config.get("cost", "eq9") == "eq9" else f", cost {config['cost']}"
+    task += f", slip {config['slip']:g}" if config.get("slip") else ""
     if config.get("random_starts"):
-        return f"{rows}x{cols} random starts", (rows * cols, -1)
+        return f"{rows}x{cols} random starts{task}", (rows * cols, -1)
     black = str(config.get("board", "")).upper().count("B")
-    return f"{rows}x{cols}, {black} black", (rows * cols, black)
+    return f"{rows}x{cols}, {black} black{task}", (rows * cols, black)
 
 
 def discover(root: Path) -> tuple[list[Run], list[dict[str, str]]]:

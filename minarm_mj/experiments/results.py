@@ -43,6 +43,8 @@ CSV_FIELDS = (
     "random_starts",
     "actions",
     "params",
+    "cost",
+    "slip",
     "real_actions",
     "episodes",
     *METRICS,
@@ -113,6 +115,8 @@ def run_values(summary: dict[str, Any], config: dict[str, Any]) -> dict[str, Any
         "random_starts": bool(config.get("random_starts")),
         "actions": config.get("actions"),
         "params": config.get("agent_params"),
+        "cost": config.get("cost", "eq9"),
+        "slip": config.get("slip", 0.0),
         "real_actions": summary.get("real_actions"),
         "episodes": summary.get("episodes"),
         # tracked only with a start to score from; None there means "not within K"

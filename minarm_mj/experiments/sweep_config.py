@@ -7,6 +7,9 @@
     plots = false              # per-run plots from train (`minarm report` draws the sweep's)
     checkpoint_every = 0       # train's checkpoints every N episodes; 0: only at the end (a
                                # killed run is rerun from scratch; periodic fsyncs cost ~4x)
+    cost = "eq9"               # task variants, each a grid axis when a list: "eq9",
+                               # "arm-time" or a cost table "FILE.csv" (train's --cost-table)
+    slip = 0.0                 # train's --slip P
 
     [[agent]]
     name = "sarsa"
@@ -58,6 +61,8 @@ TOP_KEYS = {
     "checkpoint_every",
     "agent",
     "board",
+    "cost",
+    "slip",
 }
 AGENT_KEYS = {"name", "params", "grid"}
 BOARD_KEYS = {"spec", "start", "rows", "cols", "black", "random_starts"}
@@ -78,6 +83,9 @@ SET_BY_SWEEP = (  # train options that the grid and the seed set
     "--resume",
     "--checkpoint-every",
     "--no-plots",
+    "--cost",
+    "--cost-table",
+    "--slip",
 )
 
 Scalar = bool | int | float | str
@@ -97,9 +105,11 @@ class Cell:
     backend: str
     actions: int
     train_args: tuple[str, ...]
+    cost: str = "eq9"  # "eq9", "arm-time" or a cost table file
+    slip: float = 0.0
 
     def key(self) -> dict[str, Any]:
-        return {
+        key = {
             "agent": self.agent,
             "params": self.params,
             "board": self.board,
@@ -107,6 +117,12 @@ class Cell:
             "actions": self.actions,
             "train_args": list(self.train_args),
         }
+        # only when set, so that the ids of cells from before task variants stay as they were
+        if self.cost != "eq9":
+            key["cost"] = self.cost
+        if self.slip:
+            key["slip"] = self.slip
+        return key
 
     @property
     def id(self) -> str:
@@ -124,7 +140,9 @@ class Cell:
         else:
             where = f"{b['rows']}x{b['cols']} random starts"
         params = "".join(f" {k}={v}" for k, v in sorted(self.params.items()))
-        return f"{self.agent}{params} | {where} | {self.backend} | K={self.actions}"
+        task = "" if self.cost == "eq9" else f" | cost {self.cost}"
+        task += f" | slip {self.slip:g}" if self.slip else ""
+        return f"{self.agent}{params} | {where} | {self.backend} | K={self.actions}{task}"
 
 
 @dataclass(frozen=True)
@@ -195,15 +213,19 @@ def parse_plan(data: dict[str, Any]) -> SweepPlan:
     train_args = (*train_args, "--checkpoint-every", str(every))
     agents = [_agent(t, f"agent[{i}]") for i, t in enumerate(_tables(data, "agent"))]
     boards = [_board(t, f"board[{i}]") for i, t in enumerate(_tables(data, "board"))]
+    costs = [_cost(v, f"cost{i}") for i, v in _axis(data.get("cost", "eq9"), "cost")]
+    slips = [_slip(v, f"slip{i}") for i, v in _axis(data.get("slip", 0.0), "slip")]
     variants = sum(math.prod(len(axis) for axis in axes) for _, _, axes in agents)
     runs = variants * len(boards) * len(backends) * len(actions) * len(seeds)
+    runs *= len(costs) * len(slips)
     if runs > MAX_RUNS:
         raise SweepConfigError(f"the grid has {runs} runs (cells x seeds); at most {MAX_RUNS}")
     cells: list[Cell] = []
     for name, params, axes in agents:
         points = ({**params, **dict(point)} for point in itertools.product(*axes))
-        for variant, board, backend, k in itertools.product(points, boards, backends, actions):
-            cells.append(Cell(name, variant, board, backend, k, train_args))
+        grid = itertools.product(points, boards, backends, actions, costs, slips)
+        for variant, board, backend, k, cost, slip in grid:
+            cells.append(Cell(name, variant, board, backend, k, train_args, cost, slip))
     ids = [c.id for c in cells]
     dup = next((c for c, i in zip(cells, ids, strict=True) if ids.count(i) > 1), None)
     if dup is not None:
@@ -244,6 +266,23 @@ def _backend(value: Any, key: str) -> str:
     if value not in BACKENDS:
         raise SweepConfigError(f"{key}: expected one of {', '.join(BACKENDS)}, got {value!r}")
     return str(value)
+
+
+def _cost(value: Any, key: str) -> str:
+    """ "eq9", "arm-time" or a cost table file (train checks the file itself)."""
+    if not isinstance(value, str) or not (
+        value in ("eq9", "arm-time") or value.lower().endswith(".csv")
+    ):
+        raise SweepConfigError(f'{key}: expected "eq9", "arm-time" or a FILE.csv, got {value!r}')
+    return value
+
+
+def _slip(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SweepConfigError(f"{key}: expected a number, got {value!r}")
+    if not 0.0 <= value < 1.0:
+        raise SweepConfigError(f"{key}: must lie in [0, 1), got {value}")
+    return float(value)
 
 
 def _seeds(value: Any) -> tuple[int, ...]:
@@ -412,6 +451,12 @@ def train_argv(cell: Cell, seed: int) -> list[str]:
             argv += ["--start", "{},{}".format(*b["start"])]
     for key, value in sorted(cell.params.items()):
         argv += ["--param", f"{key}={json.dumps(value)}"]
+    if cell.cost == "arm-time":
+        argv += ["--cost", "arm-time"]
+    elif cell.cost != "eq9":
+        argv += ["--cost-table", cell.cost]
+    if cell.slip:
+        argv += ["--slip", repr(cell.slip)]
     return [*argv, "--actions", str(cell.actions), "--seed", str(seed), *cell.train_args]
 
 

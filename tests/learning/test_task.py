@@ -107,7 +107,6 @@ def test_slip_lands_on_uniform_neighbours_at_the_given_rate() -> None:
 def test_no_slip_draws_nothing_and_matches_the_default_board() -> None:
     board = Board.from_spec(CONFIG_A_SPEC)
     plain, same = LogicBoard(board), LogicBoard(board, task=Task.make(board, slip=0.0), seed=9)
-    assert plain.rng is None and same.rng is None
     rng = random.Random(0)
     for _ in range(50):
         s = State(rng.randrange(8), rng.randrange(256))
@@ -187,3 +186,22 @@ def test_cost_table_optimum_uses_the_table() -> None:
     swept = value_iteration(board, task=cheap_white)
     for state in valid_start_states(board)[::37]:
         assert swept.value(board, state) >= optimal_return(board, state, cheap_white) - 1e-12
+
+
+def test_slips_depend_on_seed_and_real_action_count_only() -> None:
+    """A back end resumed at real action 30 draws the slips the uninterrupted one drew."""
+    board = Board(3, 3)
+    task = Task.make(board, slip=0.5)
+
+    def landings(seed: int, first: int, count: int) -> list[int]:
+        env = LogicBoard(board, task=task, seed=seed, step=first)
+        out = []
+        for _ in range(count):
+            env.reset(State(0, 0))
+            out.append(env.step(4)[0].position)
+        return out
+
+    whole = landings(7, 0, 60)
+    assert landings(7, 30, 30) == whole[30:]
+    assert landings(8, 0, 60) != whole
+    assert 10 < sum(cell != 4 for cell in whole) < 50

@@ -53,3 +53,20 @@ def test_slip_perturbs_the_commanded_target_like_the_logic_board() -> None:
         black = A.black >> state.position & 1
         assert reward == (-A.sq_dist[6, state.position] if black else -env.v_b)
     assert 2 <= sent_off <= 14  # P(outside) < 0.5 % for 16 draws at p = 0.5
+
+
+def test_gymnasium_arm_env_on_arm_time_costs_with_slip(times: np.ndarray) -> None:
+    import gymnasium as gym
+
+    env = gym.make("minarm/ArmCheckerboard-v0", cost="arm-time", slip=0.25)
+    core = env.unwrapped.core
+    assert core.task.cost_source == "arm-time" and core.task.slip == 0.25
+    off = ~np.eye(8, dtype=bool)
+    ratio = core.task.cost[off] / times[off]
+    assert np.allclose(ratio, ratio[0])  # the same move times, scaled to eq. 9's mean
+    env.reset(seed=1)
+    _, reward, *_ = env.step(7)
+    landed = core.state.position
+    assert reward == (-core.task.cost[6, landed] if A.black >> landed & 1 else -core.v_b)
+    with pytest.raises(ValueError, match="not both"):
+        gym.make("minarm/ArmCheckerboard-v0", cost="arm-time", cost_table=np.ones((8, 8)))
