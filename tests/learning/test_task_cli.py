@@ -64,8 +64,12 @@ def test_a_slipping_run_resumed_draws_the_slips_of_an_uninterrupted_one(
     # with slip the returns are expected returns of the greedy policy, checked exactly
     assert summary["greedy_optimal"] is True
     assert summary["greedy_return"] == pytest.approx(summary["optimal_return"])
-    code, out, _ = cli(capsys, "policy", str(split), "--board", "BW/WB/BW/WB", "--start", "3,0")
-    assert code == 0
+    code, out, _ = cli(
+        capsys, "policy", str(split), "--board", "BW/WB/BW/WB", "--start", "3,0", "--json"
+    )
+    policy = json.loads(out)
+    assert code == 0 and policy["optimal"] is True and policy["return"] == -7.0
+    assert policy["expected_return"] == pytest.approx(summary["optimal_return"])
 
 
 @pytest.mark.parametrize(
@@ -104,7 +108,8 @@ def test_sweep_axes_for_cost_and_slip(table_file: tuple[Path, np.ndarray]) -> No
     plain = parse_plan(base)
     varied = parse_plan({**base, "cost": ["eq9", "arm-time", str(path)], "slip": [0.0, 0.05]})
     assert len(varied.cells) == 6
-    assert varied.cells[0].id == plain.cells[0].id  # a default cell keeps its id
+    # a cell on the default task keeps the id it had before task variants existed
+    assert varied.cells[0].id == plain.cells[0].id == "structure-4x2-57f87d59"
     argvs = [" ".join(train_argv(cell, 0)) for cell in varied.cells]
     assert "--cost arm-time" in argvs[2] and "--slip 0.05" in argvs[3]
     assert f"--cost-table {path}" in argvs[4] and "--slip" not in argvs[4]
