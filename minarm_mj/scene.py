@@ -4,6 +4,11 @@ Cells are plain worldbody boxes (one body per cell made large boards 2.3x slower
 one contact sensor against the tip geom; colours change at run time via `geom_rgba`. Only
 tip-cell and tip-table pairs can collide. Building checks that the arm reaches every cell:
 the cell table (hover and touch angles) is solved here and a miss names the cell.
+
+What only a viewer sees is added around that and never touches the physics (a test replays
+moves on a copy stripped of it, bit for bit): a gradient sky, a tiled floor under the table
+(no contact bits), matte cell materials, one shadow-casting key light besides the headlight,
+and cameras fitted to the arm's reach over the board (`minarm_mj.cameras`).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from ik.cell_table import CellTable, build_cell_table
 from ik.kinematics import Kinematics
 from ik.mmc import MMCSolver
 from learning.runs import write_atomic
+from minarm_mj import cameras
 from minarm_mj.assets import ARM_XML
 
 CELL_THICKNESS = 0.002  # m; cell tops lie this far above the table
@@ -27,7 +33,10 @@ CELL_GAP = 0.002  # m between neighbouring cells (>= 1 mm keeps touches unambigu
 WHITE = (0.92, 0.92, 0.9, 1.0)
 BLACK = (0.08, 0.08, 0.08, 1.0)
 TIP_GEOM = "tip"
-CAMERA = "overview"
+CAMERA = cameras.OVERVIEW  # the default view (board and pointer, 16:9)
+SKY_TOP, SKY_BOTTOM = (0.42, 0.6, 0.78), (0.86, 0.9, 0.94)
+FLOOR_RGB = ((0.36, 0.39, 0.43), (0.31, 0.34, 0.38), (0.5, 0.53, 0.57))
+TABLE_RGBA = (0.58, 0.45, 0.33, 1.0)
 # Collision bits: the tip (contype 2) meets cells and the table (conaffinity 2); nothing else.
 SURFACE_CONTYPE, SURFACE_CONAFFINITY = 1, 2
 
@@ -91,6 +100,19 @@ class Scene:
     tip_radius: float
     cell_table: CellTable | None = None
     actuator_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    view_points: dict[str, np.ndarray] = field(default_factory=dict)  # what cameras show
+    framed: dict[str, float] = field(default_factory=dict)  # camera -> aspect it is fitted to
+
+    def frame_camera(self, name: str, aspect: float) -> None:
+        """Fit camera `name` to frames of `aspect` (width / height), in the model and its
+        MJCF. Only camera poses change (mj_camlight), never the simulation state."""
+        if self.framed.get(name) == aspect or name not in (*cameras.VIEWS, cameras.BOARD):
+            return
+        pos, xyaxes, fovy = cameras.place(self.model, name, self.view_points, aspect)
+        element = self.mjcf_model.find("camera", name)
+        element.pos, element.xyaxes, element.fovy = pos, xyaxes, fovy
+        self.framed[name] = aspect
+        mujoco.mj_camlight(self.model, self.data)
 
     def set_cell_black(self, i: int, black: bool) -> None:
         """Recolour cell i; shows at the next render (no recompile)."""
@@ -125,25 +147,63 @@ class Scene:
         return path
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> list[float]:
-    forward = (target - eye) / np.linalg.norm(target - eye)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    return [*right.round(6).tolist(), *up.round(6).tolist()]
+def _add_look(root: mjcf.RootElement) -> None:
+    """Sky, floor, lights' settings and materials: what a viewer sees, nothing physics reads."""
+    vis = root.visual
+    # Fast CPU rendering by default (SIM.md): no MSAA, no shadow map; render.make_renderer
+    # raises both for quality="high" before its context is made.
+    vis.quality.offsamples = 0
+    vis.quality.shadowsize = 0
+    vis.__getattr__("global").offwidth = 1280
+    vis.__getattr__("global").offheight = 720
+    vis.__getattr__("global").fovy = cameras.VIEWS[cameras.ARM].fovy  # the viewer's free camera
+    vis.headlight.ambient = (0.33, 0.33, 0.33)
+    vis.headlight.diffuse = (0.35, 0.35, 0.35)
+    vis.headlight.specular = (0.05, 0.05, 0.05)
+    vis.rgba.haze = (*SKY_BOTTOM, 1.0)
+    vis.map.shadowscale = 0.45  # the shadow map covers the middle of the key light's cone
+    asset = root.asset
+    asset.add(
+        "texture",
+        name="sky",
+        type="skybox",
+        builtin="gradient",
+        rgb1=SKY_TOP,
+        rgb2=SKY_BOTTOM,
+        width=32,
+        height=192,
+    )
+    asset.add(
+        "texture",
+        name="floor",
+        type="2d",
+        builtin="checker",
+        mark="edge",
+        rgb1=FLOOR_RGB[0],
+        rgb2=FLOOR_RGB[1],
+        markrgb=FLOOR_RGB[2],
+        width=128,
+        height=128,
+    )
+    asset.add(
+        "material",
+        name="floor",
+        texture="floor",
+        texrepeat=(8, 8),
+        texuniform=True,
+        specular=0.1,
+        reflectance=0.0,
+    )
+    asset.add("material", name="table", rgba=TABLE_RGBA, specular=0.15, shininess=0.2)
+    # Matte cells: a highlight would turn black grey, and geom_rgba (not the material)
+    # carries the colour, so recolouring a cell needs no recompile.
+    asset.add("material", name="cell", specular=0.0, shininess=0.0, reflectance=0.0)
 
 
 def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
     root = mjcf.from_path(str(ARM_XML))
     root.model = "minarm_scene"
-    # Fast CPU rendering (SIM.md): no MSAA, no shadows, a brighter headlight instead.
-    root.visual.quality.offsamples = 0
-    root.visual.quality.shadowsize = 0
-    root.visual.headlight.ambient = (0.45, 0.45, 0.45)
-    root.visual.headlight.diffuse = (0.7, 0.7, 0.7)
-    root.visual.headlight.specular = (0.1, 0.1, 0.1)
-    root.visual.__getattr__("global").offwidth = 1280
-    root.visual.__getattr__("global").offheight = 720
+    _add_look(root)
     world = root.worldbody
     centres = layout.cell_centres()
     half_x = layout.rows * layout.pitch / 2
@@ -159,11 +219,25 @@ def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
         type="box",
         size=[table_half[0], table_half[1], 0.01],
         pos=[0.0, 0.0, -0.01],
-        rgba=[0.55, 0.42, 0.3, 1],
+        material="table",
         contype=SURFACE_CONTYPE,
         conaffinity=SURFACE_CONAFFINITY,
     )
-    world.add("light", name="top", pos=[ox, oy, 1.2], dir=[0, 0, -1], castshadow=False)
+    # One light besides the headlight (each costs fill time on a CPU): the key light, from
+    # above and behind the cameras, casts the shadows (drawn when quality="high").
+    key = np.array([ox - 0.25, oy - 0.45, 1.0])
+    world.add(
+        "light",
+        name="key",
+        type="spot",
+        pos=key.round(6).tolist(),
+        dir=(np.array([ox, oy, 0.0]) - key).round(6).tolist(),
+        cutoff=35,
+        exponent=2,
+        castshadow=True,
+        diffuse=(0.62, 0.62, 0.6),
+        specular=(0.2, 0.2, 0.2),
+    )
     half_cell = layout.pitch / 2 - CELL_GAP / 2
     for i, centre in enumerate(centres):
         world.add(
@@ -173,9 +247,23 @@ def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
             size=[half_cell, half_cell, CELL_THICKNESS / 2],
             pos=[centre[0], centre[1], CELL_THICKNESS / 2],
             rgba=list(WHITE),
+            material="cell",
             contype=SURFACE_CONTYPE,
             conaffinity=SURFACE_CONAFFINITY,
         )
+    # The floor under the table: seen, never touched (no contact bits; added after the
+    # cells, so no colliding geom changes its id).
+    world.add(
+        "geom",
+        name="floor",
+        type="plane",
+        size=[0, 0, 0.05],
+        pos=[0, 0, -0.02],
+        material="floor",
+        contype=0,
+        conaffinity=0,
+        group=1,
+    )
     tip = root.find("geom", TIP_GEOM)
     for i in range(len(centres)):
         root.sensor.add(
@@ -187,11 +275,32 @@ def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
             data="found force",
             reduce="maxforce",
         )
-    span = max(half_x, half_y, 0.12)
-    target = np.array([ox * 0.6, oy, 0.08])
-    eye = target + np.array([0.9, -1.1, 0.9]) * (span + 0.25)
-    world.add("camera", name=CAMERA, pos=eye.round(6).tolist(), xyaxes=_look_at(eye, target))
+    # Placeholders: build_scene fits every camera once the arm's reach is known.
+    for name in (*cameras.VIEWS, cameras.BOARD):
+        world.add(
+            "camera",
+            name=name,
+            pos=[0, 0, 1],
+            projection="orthographic" if name == cameras.BOARD else "perspective",
+        )
     return root
+
+
+def _reach_points(scene: Scene) -> dict[str, np.ndarray]:
+    """The arm's joints over every pose it takes above the board (each cell's hover and
+    touch pose, or only the home pose without a cell table), and the board's corners."""
+    kin, layout = scene.kin, scene.layout
+    poses = [kin.home]
+    if scene.cell_table is not None:
+        poses += [*scene.cell_table.hover, *scene.cell_table.touch]
+    ox, oy = layout.origin
+    hx, hy = layout.rows * layout.pitch / 2, layout.cols * layout.pitch / 2
+    board = np.array([[ox + sx * hx, oy + sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+    return cameras.reach_points(
+        np.array([kin.joint_anchors(q) for q in poses]),
+        np.array([kin.fk(q) for q in poses]),
+        board,
+    )
 
 
 def build_scene(
@@ -241,5 +350,8 @@ def build_scene(
             labels=[layout.cell_label(i) for i in range(n)],
             cache_dir=cache_dir,
         )
+    scene.view_points = _reach_points(scene)
+    for name in (*cameras.VIEWS, cameras.BOARD):
+        scene.frame_camera(name, cameras.WIDE)
     scene.reset()
     return scene
