@@ -70,7 +70,7 @@ ADVANCE = GLYPH_W + 1  # one column of spacing
 
 
 @cache
-def _text_mask(text: str, scale: int) -> np.ndarray:
+def text_mask(text: str, scale: int) -> np.ndarray:
     """Boolean (h, w) mask of `text` at integer `scale`."""
     cols = []
     for ch in text.upper():
@@ -79,6 +79,13 @@ def _text_mask(text: str, scale: int) -> np.ndarray:
         cols.append(np.pad(glyph, ((0, 0), (0, ADVANCE - GLYPH_W))))
     mask = np.concatenate(cols, axis=1) if cols else np.zeros((GLYPH_H, 0), dtype=bool)
     return np.kron(mask, np.ones((scale, scale), dtype=bool))
+
+
+def text_block_size(lines: list[str], scale: int = 2) -> tuple[int, int]:
+    """(width, height) in pixels of the box `draw_text_block` draws for `lines`."""
+    pad, line_h = 2 * scale, (GLYPH_H + 3) * scale
+    width = max((len(line) * ADVANCE * scale for line in lines), default=0) + 2 * pad
+    return width, line_h * len(lines) + 2 * pad - 3 * scale
 
 
 def draw_text_block(
@@ -92,11 +99,9 @@ def draw_text_block(
     shade: float = 0.55,
 ) -> np.ndarray:
     """Draw `lines` top-left at (x, y) over a darkened box, in place; returns `image`."""
-    masks = [_text_mask(line, scale) for line in lines]
-    pad = 2 * scale
-    line_h = (GLYPH_H + 3) * scale
-    width = max((m.shape[1] for m in masks), default=0) + 2 * pad
-    height = line_h * len(lines) + 2 * pad - 3 * scale
+    masks = [text_mask(line, scale) for line in lines]
+    pad, line_h = 2 * scale, (GLYPH_H + 3) * scale
+    width, height = text_block_size(lines, scale)
     h, w = image.shape[:2]
     x1, y1 = min(w, x + width), min(h, y + height)
     if x1 <= x or y1 <= y:

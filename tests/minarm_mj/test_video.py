@@ -5,7 +5,6 @@ import subprocess
 
 import imageio.v3 as iio
 import imageio_ffmpeg
-import mujoco
 import numpy as np
 import pytest
 
@@ -14,34 +13,20 @@ from minarm_mj.cli import main
 from minarm_mj.overlay import draw_text_block
 from minarm_mj.scene import CAMERA, build_scene
 from minarm_mj.video import HOLD_END, HOLD_START
+from tests.minarm_mj.helpers import cell_luma
 
 W, H, FPS = 320, 240, 10
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("video") / "run"
-    args = ["train", "--agent", "factored", "--actions", "30", "--out", str(folder), "--no-plots"]
-    assert main(args) == 0
-    return folder
+@pytest.fixture
+def run(arm_run):
+    return arm_run
 
 
 def render(capsys, run, *args):
     code = main(["render", str(run), "--size", f"{W}x{H}", "--fps", str(FPS), *args, "--json"])
     assert code == 0
     return json.loads(capsys.readouterr().out)
-
-
-def cell_pixels(width, height):
-    """Pixel (column, row) of every cell centre as the overview camera sees it."""
-    scene = build_scene()
-    m, d = scene.model, scene.data
-    cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
-    f = height / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
-    local = (scene.cell_centres - d.cam_xpos[cam]) @ d.cam_xmat[cam].reshape(3, 3)
-    u = width / 2 + f * local[:, 0] / -local[:, 2]
-    v = height / 2 - f * local[:, 1] / -local[:, 2]
-    return np.round(u).astype(int), np.round(v).astype(int)
 
 
 def test_greedy_video_shows_black_cells_turning_white(run, capsys):
@@ -51,9 +36,8 @@ def test_greedy_video_shows_black_cells_turning_white(run, capsys):
     expected = FPS * (HOLD_START + HOLD_END + doc["arm_s"])
     assert abs(doc["frames"] - expected) <= 2
     assert doc["episodes"][0]["touched"] == [7, 4, 3, 0] and doc["moves_off_target"] == 0
-    u, v = cell_pixels(W, H)
-    luma = frames.mean(axis=3)
-    first, last = luma[0][v, u], luma[-1][v, u]
+    scene = build_scene()
+    first, last = cell_luma(frames[0], scene, CAMERA), cell_luma(frames[-1], scene, CAMERA)
     black = Board.from_spec(CONFIG_A_SPEC).black_cells()
     for cell in range(8):
         if cell in black:  # black at the start, white once touched
@@ -79,7 +63,7 @@ def test_video_is_h264_yuv420p(run, capsys):
 
 def test_recorded_episodes_replay_as_trained(run, capsys):
     doc = render(capsys, run, "--episodes", "first,last", "--out", str(run / "e.mp4"))
-    assert [e["title"] for e in doc["episodes"]] == ["EPISODE 0", "EPISODE 5"]
+    assert [e["title"] for e in doc["episodes"]] == ["EPISODE 0 OF 6", "EPISODE 5 OF 6"]
     assert doc["replays_differing_from_training"] == 0
     assert len(iio.imread(run / "e.mp4")) == doc["frames"]
 
