@@ -37,6 +37,7 @@ if TYPE_CHECKING:  # mujoco and the simulator load only once a display is known 
 NAME = "view"
 HELP = "Play a run's greedy sequence in MuJoCo's interactive viewer (needs a display)."
 REDRAW_HZ = 60.0  # window updates per second of wall clock
+OPEN_TIMEOUT = 30.0  # s for the viewer's window to come up
 FONT = mujoco.mjtFontScale.mjFONTSCALE_150
 
 
@@ -58,13 +59,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def display_error() -> str | None:
-    """Why no window can open here, or None."""
-    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-        return None
-    return (
-        "needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
-        "`minarm render RUN_DIR` writes a video instead"
-    )
+    """Why no window can open here, or None. Asked of GLFW on this thread: the viewer's own
+    thread would die on a display it cannot reach and leave its caller waiting forever."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return (
+            "needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); "
+            "`minarm render RUN_DIR` writes a video instead"
+        )
+    import glfw
+
+    reporting, glfw.ERROR_REPORTING = glfw.ERROR_REPORTING, "raise"
+    try:
+        started = glfw.init()
+    except glfw.GLFWError as exc:
+        return f"cannot open a window on this display ({exc})"
+    finally:
+        glfw.ERROR_REPORTING = reporting
+    return None if started else "cannot open a window on this display (GLFW did not start)"
 
 
 class WindowClosed(Exception):
@@ -123,6 +134,34 @@ class _Window:
         self.shown = self.clock
 
 
+def _open_window(scene: Scene) -> Handle:
+    """The passive viewer's window, or a one-line error. launch_passive waits for a handle
+    its window thread sends once the window is up, forever if that thread dies: wait for it
+    here with a deadline instead."""
+    import mujoco.viewer  # imports GLFW, which complains when there is no display
+
+    handles: list[Handle] = []
+    errors: list[Exception] = []
+
+    def launch() -> None:
+        try:
+            handles.append(
+                mujoco.viewer.launch_passive(
+                    scene.model, scene.data, show_left_ui=False, show_right_ui=False
+                )
+            )
+        except Exception as exc:  # GLFW cannot reach the display, no GLX, ...
+            errors.append(exc)
+
+    thread = threading.Thread(target=launch, name="open-viewer", daemon=True)
+    thread.start()
+    thread.join(OPEN_TIMEOUT)
+    if not handles:
+        reason = errors[0] if errors else f"no window within {OPEN_TIMEOUT:g} s"
+        raise UsageError(f"cannot open a viewer window ({reason})")
+    return handles[0]
+
+
 def _start_camera(handle: Handle, scene: Scene) -> None:
     """Point the viewer's free camera where the `arm` camera looks, once the window exists
     (the viewer sets its own camera when it has loaded the model)."""
@@ -155,20 +194,13 @@ def run(args: argparse.Namespace) -> int:
     if args.hold is not None and not (math.isfinite(args.hold) and args.hold >= 0):
         raise UsageError(f"--hold must be >= 0 seconds, got {args.hold:g}")
 
-    import mujoco.viewer  # imports GLFW, which complains when there is no display
-
     from minarm_mj.arm_env import ArmEnv
     from minarm_mj.video import play_clips
 
     env = ArmEnv(board, arm["v_b"], move_time=arm["move_time"], control_hz=arm["control_hz"])
     scene = env.scene
     before = set(threading.enumerate())
-    try:
-        handle = mujoco.viewer.launch_passive(
-            scene.model, scene.data, show_left_ui=False, show_right_ui=False
-        )
-    except Exception as exc:  # GLFW cannot reach the display, no GLX, ...
-        raise UsageError(f"cannot open a viewer window ({exc})") from None
+    handle = _open_window(scene)
     viewer_threads = set(threading.enumerate()) - before
     moves = []
     closed = False

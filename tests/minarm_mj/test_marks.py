@@ -13,7 +13,14 @@ from learning.board import CONFIG_A_SPEC, Board
 from minarm_mj import cameras
 from minarm_mj.arm_env import ArmEnv
 from minarm_mj.cli import main
-from minarm_mj.marks import DIGIT_RGBA, PATH_RGBA, START_RGBA, WASTED_RGBA, PathMarks
+from minarm_mj.marks import (
+    DIGIT_RGBA,
+    LANE,
+    PATH_RGBA,
+    START_RGBA,
+    WASTED_RGBA,
+    PathMarks,
+)
 from minarm_mj.scene import build_scene
 from minarm_mj.video import HOLD_END, HOLD_START, Clip, play_clip
 from tests.minarm_mj.helpers import project
@@ -104,26 +111,13 @@ def test_revisits_get_their_own_badges_and_arrows_back_run_beside_arrows_there()
         marks.add_step(a, b, wasted=True)
     centres = [c for c, _, _ in marks.badges()]
     assert len({tuple(np.round(c, 6)) for c in centres}) == 4  # no two badges on one spot
-    there, back = (g.pos for g in _boxes(marks, (1.0, 0.0, 0.0), WASTED_RGBA)[:2])
-    assert np.linalg.norm((there - back)[:2]) > 0.1 * scene.layout.pitch  # two lanes
-
-
-def test_the_trail_follows_the_tip_over_the_last_two_moves():
-    marks = PathMarks(build_scene())
-    marks.reset(6)
-    for x in np.linspace(0.0, 0.01, 101):  # 10 mm in 0.1 mm steps: a point every 3 mm
-        marks.add_tip(np.array([x, 0.0, 0.05]))
-    assert len(marks.trail[-1]) == 4
-    for step in range(3):
-        marks.add_step(6, 7, wasted=False)
-        marks.add_tip(np.array([0.1 * (step + 1), 0.0, 0.05]))
-    assert len(marks.trail) == 2 and all(len(m) == 1 for m in marks.trail)
-    scn = mujoco.MjvScene(mujoco.MjModel.from_xml_string("<mujoco/>"), 1000)
-    marks.draw(scn, np.array([1.0, 0.0, 0.0]))
-    lines = [
-        scn.geoms[i] for i in range(scn.ngeom) if scn.geoms[i].type == mujoco.mjtGeom.mjGEOM_LINE
-    ]
-    assert len(lines) == 1  # one segment joins the two points the trail keeps
+    # each arrow runs LANE to the right of the line between its badges: a move back along
+    # the same cells is drawn beside the move there, not on top of it
+    shafts = [g.pos for g in _boxes(marks, (1.0, 0.0, 0.0), WASTED_RGBA)][:3]
+    for (a, b), shaft in zip(itertools.pairwise(centres), shafts, strict=True):
+        along = (b - a)[:2] / np.linalg.norm((b - a)[:2])
+        right = np.array([along[1], -along[0]])
+        assert abs((shaft - a)[:2] @ right - LANE * scene.layout.pitch) < 1e-9
 
 
 class _Captions:

@@ -35,6 +35,14 @@ def test_view_without_a_display_is_a_one_line_error(arm_run, capsys, monkeypatch
     assert err.startswith("minarm view: error: needs a display") and err.count("\n") == 1
 
 
+def test_view_on_a_display_it_cannot_reach_is_a_one_line_error(arm_run, capsys, monkeypatch):
+    monkeypatch.setenv("DISPLAY", ":9999")  # no such X server
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(arm_run)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("minarm view: error: cannot open a window") and err.count("\n") == 1
+
+
 def test_view_plays_the_greedy_sequence_in_a_window(arm_run, screen):
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     env["DISPLAY"] = screen.display
