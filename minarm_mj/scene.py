@@ -6,7 +6,7 @@ tip-cell and tip-table pairs can collide. Building checks that the arm reaches e
 the cell table (hover and touch angles) is solved here and a miss names the cell.
 
 What only a viewer sees is added around that and never touches the physics (a test replays
-moves on a copy stripped of it, bit for bit): a gradient sky, a tiled floor under the table
+moves on a copy stripped of it, bit for bit): a gradient sky, a tiled floor around the table
 (no contact bits), matte cell materials, one shadow-casting key light besides the headlight,
 and cameras fitted to the arm's reach over the board (`minarm_mj.cameras`).
 """
@@ -37,6 +37,10 @@ CAMERA = cameras.OVERVIEW  # the default view (board and pointer, 16:9)
 SKY_TOP, SKY_BOTTOM = (0.42, 0.6, 0.78), (0.86, 0.9, 0.94)
 FLOOR_RGB = ((0.36, 0.39, 0.43), (0.31, 0.34, 0.38), (0.5, 0.53, 0.57))
 TABLE_RGBA = (0.58, 0.45, 0.33, 1.0)
+TABLE_HALF_THICKNESS = 0.01  # m
+FLOOR_TILES_PER_M = 8  # checker squares per metre
+FLOOR_REACH = 3.0  # m of floor beyond the table's edges (past what any camera frames)
+FLOOR_GRID = 0.5  # m between the floor's rendering grid lines (fewer vertices to light)
 # Collision bits: the tip (contype 2) meets cells and the table (conaffinity 2); nothing else.
 SURFACE_CONTYPE, SURFACE_CONAFFINITY = 1, 2
 
@@ -189,7 +193,7 @@ def _add_look(root: mjcf.RootElement) -> None:
         "material",
         name="floor",
         texture="floor",
-        texrepeat=(8, 8),
+        texrepeat=(FLOOR_TILES_PER_M / 2, FLOOR_TILES_PER_M / 2),  # a checker texture is 2 x 2
         texuniform=True,
         specular=0.1,
         reflectance=0.0,
@@ -217,8 +221,8 @@ def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
         "geom",
         name="table",
         type="box",
-        size=[table_half[0], table_half[1], 0.01],
-        pos=[0.0, 0.0, -0.01],
+        size=[table_half[0], table_half[1], TABLE_HALF_THICKNESS],
+        pos=[0.0, 0.0, -TABLE_HALF_THICKNESS],
         material="table",
         contype=SURFACE_CONTYPE,
         conaffinity=SURFACE_CONAFFINITY,
@@ -251,19 +255,7 @@ def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
             contype=SURFACE_CONTYPE,
             conaffinity=SURFACE_CONAFFINITY,
         )
-    # The floor under the table: seen, never touched (no contact bits; added after the
-    # cells, so no colliding geom changes its id).
-    world.add(
-        "geom",
-        name="floor",
-        type="plane",
-        size=[0, 0, 0.05],
-        pos=[0, 0, -0.02],
-        material="floor",
-        contype=0,
-        conaffinity=0,
-        group=1,
-    )
+    _add_floor(world, table_half)
     tip = root.find("geom", TIP_GEOM)
     for i in range(len(centres)):
         root.sensor.add(
@@ -284,6 +276,36 @@ def _build_mjcf(layout: BoardLayout) -> mjcf.RootElement:
             projection="orthographic" if name == cameras.BOARD else "perspective",
         )
     return root
+
+
+def _add_floor(world: mjcf.Element, table_half: tuple[float, float]) -> None:
+    """The floor the table stands on, as four tiled strips around it rather than one plane
+    under it: seen, never touched (no contact bits; added after the cells, so no colliding
+    geom changes its id). A plane under the table costs a CPU renderer about a third of
+    each frame shading what the table then covers. Strip edges and centres fall on tile
+    lines, so the tiling runs on across the seams."""
+    tile = 2.0 / FLOOR_TILES_PER_M  # one repeat of the 2 x 2 checker texture
+    inner = [tile * math.floor(h / tile) for h in table_half]  # on a tile line, under the table
+    far = 2 * tile * math.ceil(FLOOR_REACH / (2 * tile))
+    x0, y0 = inner
+    strips = (  # centre (x, y), half size (x, y)
+        ((-x0 - far / 2, 0.0), (far / 2, y0 + far)),
+        ((x0 + far / 2, 0.0), (far / 2, y0 + far)),
+        ((0.0, -y0 - far / 2), (x0, far / 2)),
+        ((0.0, y0 + far / 2), (x0, far / 2)),
+    )
+    for i, ((cx, cy), (hx, hy)) in enumerate(strips):
+        world.add(
+            "geom",
+            name=f"floor_{i}",
+            type="plane",
+            size=[hx, hy, FLOOR_GRID],
+            pos=[cx, cy, -2 * TABLE_HALF_THICKNESS],
+            material="floor",
+            contype=0,
+            conaffinity=0,
+            group=1,
+        )
 
 
 def _reach_points(scene: Scene) -> dict[str, np.ndarray]:

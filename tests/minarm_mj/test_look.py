@@ -101,7 +101,7 @@ def _physics_only(xml: str) -> str:
     lights, cameras, the floor and the <visual> settings."""
     for tag in ("texture", "material", "light", "camera"):
         xml = re.sub(rf"<{tag}\b[^>]*/>", "", xml)
-    xml = re.sub(r"<geom name=\"floor\"[^>]*/>", "", xml)
+    xml = re.sub(r"<geom name=\"floor_\d\"[^>]*/>", "", xml)
     xml = re.sub(r"<visual>.*?</visual>", "", xml, flags=re.S)
     return re.sub(r' material="[^"]*"', "", xml)
 
