@@ -296,11 +296,13 @@ class DeviceInfo:
     boot_id: int
     limits_hash: int
     reset_cause: int
+    resolution_rad: float = URAD  # the device's angle quantum (a servo bus: one encoder tick)
+    touch: str = "contact"  # "contact": the device senses touches; "pose": inferred by the host
 
 
 @runtime_checkable
 class Bridge(Protocol):
-    """One arm behind one interface: the simulator or the board over serial."""
+    """One arm behind one interface: the simulator, the board over serial, a servo bus."""
 
     def connect(self) -> DeviceInfo: ...
 

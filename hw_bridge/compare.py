@@ -1,28 +1,30 @@
-"""Compare two replay logs (HW_LINK.md "Replay log"): the simulator's and the board's, or two
-runs on the board.
+"""Compare two replay logs (HW_LINK.md "Replay log"): the simulator's, the board's, a servo
+bus's, or two runs on one of them.
 
 Equal means: the same plan (board, start, cells, policy, IK table, trajectory), every step
 in order (target ids one up per MOVE, each log on its own), the same cell and phase and the
-same `q_cmd` bit for bit; the same device answer (ack, `q_exec`, executed duration: both
-sides apply the one copy of the rules) except on steps re-issued after a cold reset or sent
-again after a reset aborted them, where the device plans the repeat from where the arm
-already is; the same touched cells, boards after and final board; final
-measured poses within a tolerance; both replays completed. How each move ended (REACHED on
-the emulator, STALL where the simulated tip is held by the cell) is physics, not a
-difference, and is summarised as a note.
+same `q_cmd` bit for bit; the same device answer (ack, executed duration, `q_exec` within
+half the coarser log's angle quantum: a servo bus executes whole encoder ticks; both sides
+apply the one copy of the rules) except on steps re-issued after a cold reset or sent again
+after a reset aborted them, where the device plans the repeat from where the arm already
+is, and on the ease-in, planned from each arm's measured pose; the same touched cells,
+boards after and final board; the same ending of every move (REACHED, STALL held by a
+cell, TIMEOUT: every stand-in runs the same physics); final measured poses within one
+encoder tick of the coarser log (at least 2*pi/4096 rad); both replays completed.
 """
 
 from __future__ import annotations
 
-from collections import Counter
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from hw_bridge.replay import LogContents
+from hw_bridge.messages import URAD
+from hw_bridge.replay import EASE_IN, LogContents
 
-DEFAULT_TOLERANCE_RAD = 1e-3  # twice the protocol's REACHED tolerance (500 urad)
+ENCODER_TICK = 2 * math.pi / 4096  # an X-series servo's tick: the least final-pose tolerance
 PLAN_KEYS = ("board", "start", "cells", "v_b", "policy_hash", "source", "model_limits_hash")
 SHOWN = 20  # differences listed one by one; the rest are counted
 
@@ -75,9 +77,17 @@ def _target_id_errors(name: str, log: LogContents) -> list[str]:
     return []
 
 
-def compare_logs(
-    a: LogContents, b: LogContents, tolerance_rad: float = DEFAULT_TOLERANCE_RAD
-) -> Comparison:
+def _resolution(log: LogContents) -> float:
+    value = (log.header.get("bridge") or {}).get("resolution_rad", URAD)
+    return float(value) if isinstance(value, int | float) and value > 0 else URAD
+
+
+def compare_logs(a: LogContents, b: LogContents, tolerance_rad: float | None = None) -> Comparison:
+    """`tolerance_rad` for the final poses: default one tick of the coarser log."""
+    coarse = max(_resolution(a), _resolution(b))
+    if tolerance_rad is None:
+        tolerance_rad = max(ENCODER_TICK, coarse)
+    exec_tolerance = coarse / 2 + URAD
     diffs: list[str] = []
     ident_a, ident_b = _plan_identity(a.header), _plan_identity(b.header)
     for key in ident_a:
@@ -96,7 +106,6 @@ def compare_logs(
     resent = {"a": _flagged(a, "aborted_target_ids"), "b": _flagged(b, "aborted_target_ids")}
     repeat = {*reissued["a"], *reissued["b"], *resent["a"], *resent["b"]}
     step_diffs: list[str] = []
-    done_pairs: Counter[tuple[str, str]] = Counter()
     for sa, sb in zip(a.steps, b.steps, strict=False):
         n = sa.get("step")
         where = f"step {n}"
@@ -109,15 +118,17 @@ def compare_logs(
         if sa.get("q_cmd") != sb.get("q_cmd"):
             d = _max_diff(sa.get("q_cmd"), sb.get("q_cmd"))
             step_diffs.append(f"{where}: q_cmd not bit-identical (max |diff| {d:.3g} rad)")
-        if n not in repeat:
-            for key in ("ack", "q_exec", "duration"):
+        if n not in repeat and sa.get("phase") != EASE_IN:
+            for key in ("ack", "duration"):
                 if sa.get(key) != sb.get(key):
                     step_diffs.append(f"{where}: {key} {sa.get(key)!r} vs {sb.get(key)!r}")
-        for key in ("touch", "board_after"):
+            d = _max_diff(sa.get("q_exec"), sb.get("q_exec"))
+            if not d <= exec_tolerance:
+                step_diffs.append(f"{where}: q_exec differs by {d:.3g} rad")
+        keys = ("touch", "board_after") if n in repeat else ("touch", "board_after", "done")
+        for key in keys:
             if sa.get(key) != sb.get(key):
                 step_diffs.append(f"{where}: {key} {sa.get(key)!r} vs {sb.get(key)!r}")
-        if sa.get("done") != sb.get("done"):
-            done_pairs[(str(sa.get("done")), str(sb.get("done")))] += 1
     diffs += step_diffs[:SHOWN]
     if len(step_diffs) > SHOWN:
         diffs.append(f"... and {len(step_diffs) - SHOWN} more step differences")
@@ -135,10 +146,7 @@ def compare_logs(
             diffs.append(
                 f"final measured pose differs by {final_error:.3g} rad (> {tolerance_rad:g})"
             )
-    notes = [
-        f"{count} steps ended {da} in A and {db} in B"
-        for (da, db), count in sorted(done_pairs.items())
-    ]
+    notes = [f"q_exec compared to {exec_tolerance:.3g} rad (the coarser log's half tick)"]
     return Comparison(
         not diffs,
         min(len(a.steps), len(b.steps)),

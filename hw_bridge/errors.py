@@ -19,6 +19,10 @@ class WrongBaud(LinkTimeout):
     """Bytes arrive but never form a frame: the two ends almost surely disagree on the baud."""
 
 
+class LinkCorrupt(LinkTimeout):
+    """Replies arrive as our frames but every one fails its CRC: noise, not the baud rate."""
+
+
 class LinkLost(LinkError):
     """The port went away (unplugged, device closed) and did not come back in time."""
 
@@ -53,3 +57,27 @@ class LimitsMismatch(IncompatibleFirmware):
 
 class MoveTimeout(BridgeError):
     """A move did not report completion within the caller's timeout."""
+
+
+class BusError(BridgeError):
+    """The servo bus refused something (a write out of range, a missing register)."""
+
+
+class ServoMissing(BusError):
+    """A servo of the bus file did not answer a ping."""
+
+
+class WrongModel(BusError):
+    """A servo answered with another model number than the bus file's."""
+
+
+class ServoFault(BusError):
+    """A servo reports a hardware error (overload, overheating, voltage) or lost its torque."""
+
+
+class ServoNotAnswering(LinkTimeout):
+    """A servo stopped answering (no status packet after every retry)."""
+
+
+class LimitsOutOfRange(IncompatibleFirmware):
+    """The model's joint limits, through the calibration, fall outside a servo's range."""

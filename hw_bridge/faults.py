@@ -1,41 +1,66 @@
-"""Seeded fault injection for the device emulator, triggered by message count (not wall time,
-so a run is reproducible on a loaded machine).
+"""Seeded fault injection for the emulators, triggered by received-packet count (not wall
+time, so a run is reproducible on a loaded machine).
 
 Spec: comma-separated items, e.g. `drop_tx@5,reset_cold_after@12,vanish@30:0.2` (kind at
-the n-th frame the device receives, optional parameter) and/or `every=20,seed=7[,mix=a+b]`
-(one fault drawn from `mix` roughly every 20 frames, forever).
+the n-th packet the device receives, optional parameter) and/or `every=20,seed=7[,mix=a+b]`
+(one fault drawn from `mix` roughly every 20 packets, forever). Which kinds exist depends on
+the protocol: the wire's faults apply to every emulator, the board's resets and the servo
+bus's mute and overload only to their own front ends.
 """
 
 from __future__ import annotations
 
+import math
 import random
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-# kind -> default parameter (seconds, or a count for blackout; None = forever)
-KINDS: dict[str, float | None] = {
-    "corrupt_rx": 0.0,  # flip a bit of the received frame (CRC fails, request lost)
-    "corrupt_tx": 0.0,  # flip a byte of the reply on the wire
-    "drop_rx": 0.0,  # ignore the request
-    "drop_tx": 0.0,  # execute, but lose the reply
-    "dup_tx": 0.0,  # send the reply twice
-    "delay_tx": 0.15,  # send the reply this late (past the host's timeout)
-    "garbage": 0.0,  # a burst of random bytes (zeros included) before the reply
-    "bogus_len": 0.0,  # instead of the reply, a CRC-valid frame whose length field lies
-    "blackout": 5,  # lose the replies to this many consecutive frames (past all retries)
-    "reset_cold_before": 0.0,  # power-cycle on receipt: request lost, all state lost
-    "reset_cold_after": 0.0,  # power-cycle after the request was executed (a MOVE: completed)
-    "reset_warm_before": 0.0,  # soft reset on receipt: retained RAM keeps the target ids
-    "reset_warm_after": 0.0,
-    "vanish": 0.15,  # the port disappears for this long, then returns at the same path
-    "gone": None,  # the port disappears for good
-    "hang": 0.15,  # stop reading and answering for this long (None: forever)
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class Kind:
+    """What a fault's parameter means: nothing, seconds, or a count of packets."""
+
+    default: float | None
+    unit: str = ""  # "" (no parameter), "s" or "packets"
+    forever: bool = False  # the parameter may be inf
+    recoverable: bool = True  # a host can get through it (mixed schedules draw only these)
+
+
+WIRE_KINDS: dict[str, Kind] = {
+    "corrupt_rx": Kind(0.0),  # flip a bit of the received packet (checksum fails, request lost)
+    "corrupt_tx": Kind(0.0),  # flip a byte of a reply on the wire
+    "drop_rx": Kind(0.0),  # ignore the request
+    "drop_tx": Kind(0.0),  # execute, but lose a reply (of a multi-packet reply: one of them)
+    "dup_tx": Kind(0.0),  # send a reply twice
+    "delay_tx": Kind(0.15, "s"),  # send a reply this late (past the host's timeout)
+    "garbage": Kind(0.0),  # a burst of random bytes (zeros included) before a reply
+    "blackout": Kind(5, "packets"),  # lose the replies to this many consecutive packets
+    "vanish": Kind(0.15, "s", forever=True),  # the port disappears this long, then returns
+    "gone": Kind(None, recoverable=False),  # the port disappears for good
+    "hang": Kind(0.15, "s", forever=True),  # stop reading and answering this long
 }
-# The mixed schedule leaves out what no host can survive (gone, hang forever).
-RECOVERABLE = tuple(k for k in KINDS if k != "gone")
+BOARD_KINDS: dict[str, Kind] = {
+    "bogus_len": Kind(0.0),  # instead of the reply, a CRC-valid frame whose length field lies
+    "reset_cold_before": Kind(0.0),  # power-cycle on receipt: request lost, all state lost
+    "reset_cold_after": Kind(0.0),  # power-cycle after executing (a MOVE: once completed)
+    "reset_warm_before": Kind(0.0),  # soft reset on receipt: retained RAM keeps the target ids
+    "reset_warm_after": Kind(0.0),
+}
+BUS_KINDS: dict[str, Kind] = {
+    "mute": Kind(3, "packets", forever=True),  # one servo stops answering (its TX line dies)
+    "overload": Kind(None, recoverable=False),  # one servo's overload: torque off, alert set
+}
+BOARD = {**WIRE_KINDS, **BOARD_KINDS}
+BUS = {**WIRE_KINDS, **BUS_KINDS}
+# the kinds the old module exported, for the board (the default protocol)
+KINDS = {name: kind.default for name, kind in BOARD.items()}
+RECOVERABLE = tuple(k for k, kind in BOARD.items() if kind.recoverable)
 
 
 class FaultSpecError(ValueError):
-    """A --faults spec that cannot be parsed."""
+    """A --faults spec that cannot be parsed or cannot work (one-line message)."""
 
 
 @dataclass(frozen=True)
@@ -44,12 +69,30 @@ class Fault:
     param: float | None
 
 
+def _parameter(kind: str, spec: Kind, text: str, item: str) -> float | None:
+    if not text:
+        return spec.default
+    if not spec.unit:
+        raise FaultSpecError(f"fault {kind!r} takes no parameter (in {item!r})")
+    try:
+        value = float(text)
+    except ValueError:
+        raise FaultSpecError(f"bad parameter {text!r} in {item!r}: a number") from None
+    if math.isnan(value) or value < 0 or (math.isinf(value) and not spec.forever):
+        forever = " or inf" if spec.forever else ""
+        raise FaultSpecError(f"{item!r}: {kind} needs a finite number >= 0{forever}")
+    if spec.unit == "packets" and math.isfinite(value) and (value < 1 or value != int(value)):
+        raise FaultSpecError(f"{item!r}: {kind} counts packets, a whole number >= 1")
+    return value
+
+
 @dataclass
 class FaultPlan:
     explicit: dict[int, list[Fault]] = field(default_factory=dict)
     every: int = 0
     mix: tuple[str, ...] = RECOVERABLE
     seed: int = 0
+    defaults: Mapping[str, float | None] = field(default_factory=lambda: KINDS)
     _rng: random.Random = field(init=False, repr=False)
     _next: int = field(init=False, default=0)
 
@@ -61,49 +104,58 @@ class FaultPlan:
         return self._rng.randint(max(1, self.every // 2), self.every + self.every // 2)
 
     @classmethod
-    def parse(cls, spec: str | None) -> FaultPlan:
+    def parse(cls, spec: str | None, kinds: Mapping[str, Kind] = BOARD) -> FaultPlan:
         explicit: dict[int, list[Fault]] = {}
-        every, seed, mix = 0, 0, RECOVERABLE
+        every, seed = 0, 0
+        mix = tuple(k for k, kind in kinds.items() if kind.recoverable)
+        usage = "use KIND@N[:PARAM], every=K (K>=2), seed=S, mix=a+b"
         for raw in (spec or "").split(","):
             item = raw.strip()
             if not item:
                 continue
-            try:
-                if "=" in item:
-                    key, value = item.split("=", 1)
-                    if key == "every":
-                        every = int(value)
-                        if every < 2:
-                            raise ValueError
-                    elif key == "seed":
-                        seed = int(value)
-                    elif key == "mix":
-                        mix = tuple(value.split("+"))
-                        bad = [k for k in mix if k not in KINDS]
-                        if bad or not mix:
-                            raise FaultSpecError(f"unknown fault kind(s) in mix: {bad}")
-                    else:
-                        raise FaultSpecError(f"unknown fault option {key!r}")
+            if "=" in item:
+                key, value = item.split("=", 1)
+                if key == "mix":
+                    mix = tuple(value.split("+"))
+                    bad = [k for k in mix if k not in kinds or not kinds[k].recoverable]
+                    if bad or not mix:
+                        raise FaultSpecError(f"mix={value}: not recoverable fault kinds: {bad}")
                     continue
-                kind, at = item.split("@", 1)
-                index, _, param = at.partition(":")
-                if kind not in KINDS:
-                    raise FaultSpecError(f"unknown fault kind {kind!r} (known: {', '.join(KINDS)})")
-                value = float(param) if param else KINDS[kind]
-                explicit.setdefault(int(index), []).append(Fault(kind, value))
-            except FaultSpecError:
-                raise
-            except ValueError as exc:
-                raise FaultSpecError(
-                    f"bad fault item {item!r}: use KIND@N[:PARAM], every=K (K>=2), seed=S, mix=a+b"
-                ) from exc
-        return cls(explicit, every, mix, seed)
+                if key not in ("every", "seed"):
+                    raise FaultSpecError(f"unknown fault option {key!r} ({usage})")
+                try:
+                    number = int(value)
+                except ValueError:
+                    raise FaultSpecError(f"{item!r}: {key} must be a whole number") from None
+                if key == "every":
+                    if number < 2:
+                        raise FaultSpecError(f"{item!r}: every must be >= 2")
+                    every = number
+                else:
+                    seed = number
+                continue
+            kind, at, rest = item.partition("@")
+            if not at:
+                raise FaultSpecError(f"bad fault item {item!r}: {usage}")
+            if kind not in kinds:
+                raise FaultSpecError(f"unknown fault kind {kind!r} (known: {', '.join(kinds)})")
+            index, _, param = rest.partition(":")
+            try:
+                n = int(index)
+            except ValueError:
+                raise FaultSpecError(f"bad fault item {item!r}: {usage}") from None
+            if n < 1:
+                raise FaultSpecError(f"{item!r}: packets count from 1")
+            value = _parameter(kind, kinds[kind], param, item)
+            explicit.setdefault(n, []).append(Fault(kind, value))
+        defaults = {name: k.default for name, k in kinds.items()}
+        return cls(explicit, every, mix, seed, defaults)
 
     def at(self, n: int) -> list[Fault]:
-        """The faults for the n-th received frame (n counts from 1, call once per n in order)."""
+        """The faults for the n-th received packet (n counts from 1, call once per n)."""
         faults = list(self.explicit.get(n, ()))
         if self.every and n >= self._next:
             kind = self._rng.choice(self.mix)
-            faults.append(Fault(kind, KINDS[kind]))
+            faults.append(Fault(kind, self.defaults.get(kind)))
             self._next = n + self._draw_gap()
         return faults

@@ -121,6 +121,7 @@ class DecoderCounters:
     short: int = 0
     bad_length: int = 0
     overlong: int = 0
+    damaged: int = 0  # CRC failures that still carry our version and a device type: noise
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -172,6 +173,8 @@ class FrameDecoder:
             reason = str(exc)
             if reason == "crc":
                 self.counters.crc_errors += 1
+                if body[0] == PROTOCOL_VERSION and body[1] & DEVICE_BIT:
+                    self.counters.damaged += 1
             elif reason == "short":
                 self.counters.short += 1
             else:

@@ -16,7 +16,13 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from hw_bridge import messages as m
-from hw_bridge.errors import DeviceReset, IncompatibleFirmware, LinkTimeout, WrongBaud
+from hw_bridge.errors import (
+    DeviceReset,
+    IncompatibleFirmware,
+    LinkCorrupt,
+    LinkTimeout,
+    WrongBaud,
+)
 from hw_bridge.framing import (
     FLAG_EVENT,
     FLAG_RETRY,
@@ -107,7 +113,12 @@ class Link:
         seq = self._seq
         tries = (self.retries if retries is None else retries) + 1
         timeout = self.timing.reply_timeout(len(payload) + 12)
-        frames_before, bytes_before = self.decoder.counters.frames, self.decoder.counters.bytes
+        counters = self.decoder.counters
+        frames_before, bytes_before, damaged_before = (
+            counters.frames,
+            counters.bytes,
+            counters.damaged,
+        )
         self.counters.requests += 1
         for attempt in range(tries):
             flags = FLAG_RETRY if attempt else 0
@@ -120,8 +131,14 @@ class Link:
                 return self._check(reply)
             self.counters.timeouts += 1
         port, baud = self.transport.port, self.transport.baud
-        got = self.decoder.counters.bytes - bytes_before
-        if got and self.decoder.counters.frames == frames_before:
+        got = counters.bytes - bytes_before
+        damaged = counters.damaged - damaged_before
+        if got and counters.frames == frames_before and damaged:
+            raise LinkCorrupt(
+                f"{port}: {damaged} replies arrived damaged (CRC) and none intact in {tries} "
+                "tries: electrical noise, a loose cable or a failing adapter?"
+            )
+        if got and counters.frames == frames_before:
             raise WrongBaud(
                 f"{port}: {got} bytes arrived at {baud} baud but none formed a frame: "
                 "wrong baud rate? (use the firmware's rate, e.g. --baud 1000000)"

@@ -2,9 +2,13 @@
 
 The plan is fixed before a bridge is touched: each cell is the simulator's cell move (lift
 above where the tip last pressed, transfer above the cell, press), each leg one MOVE to
-absolute joint angles from the scene's cell table, so the simulator and the board receive
-bit-identical targets. The arm first approaches the hover pose of the start cell and ends
-with a retreat to the hover pose of the last pressed cell. Target ids go up by one per MOVE
+absolute joint angles from the scene's cell table, so the simulator, the board and a servo
+bus receive bit-identical targets. The arm first eases in from wherever it is to the
+model's home pose at a capped speed (its duration planned from the measured pose, so a
+real arm left anywhere comes home slowly), approaches the hover pose of the start cell and
+ends with a retreat to the hover pose of the last pressed cell. A stop request (Ctrl-C)
+lets the leg in hand end, stops the arm, and brings it back to rest at the home pose at the
+ease-in speed; the log's end record says "interrupted". Target ids go up by one per MOVE
 from the device's last accepted id + 1; a move that a device reset aborted on the way is
 sent again (the same absolute pose) under the next id, and the step lists the aborted ids.
 Any other abort (STOP, e-stop, watchdog, servo fault) ends the replay: a person decides.
@@ -20,8 +24,11 @@ flushed, so a crash leaves at most a truncated last line, which `read_log` drops
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,8 +46,20 @@ from learning.reward import step as board_step
 from learning.runs import git_commit
 
 SCHEMA = "minarm-replay/1"
-APPROACH, LIFT, TRANSFER, PRESS, RETREAT = "approach", "lift", "transfer", "press", "retreat"
+EASE_IN, APPROACH, LIFT, TRANSFER, PRESS, RETREAT = (
+    "ease_in", "approach", "lift", "transfer", "press", "retreat",
+)  # fmt: skip
+REST = "rest"  # after a stop request: back to the home pose
 MAX_RESENDS = 3  # a step whose move device resets abort more often than this fails
+EASE_SPEED = 0.25  # rad/s: the fastest joint's peak speed on the ease-in and the way to rest
+EASE_MIN_S = 1.0  # the ease-in never takes less (a zero-length ease-in still takes this)
+
+
+def ease_duration(q_from: np.ndarray, q_to: np.ndarray) -> float:
+    """Seconds for a minimum-jerk move whose fastest joint peaks at EASE_SPEED, rounded up
+    to 0.1 s (so a pose read a tick apart plans the same ease-in)."""
+    peak = 1.875 * float(np.max(np.abs(np.asarray(q_to) - np.asarray(q_from)), initial=0.0))
+    return max(EASE_MIN_S, math.ceil(peak / EASE_SPEED * 10 - 1e-9) / 10)
 
 
 class ReplayError(BridgeError):
@@ -71,15 +90,20 @@ def plan_moves(
     cells: Sequence[int],
     move_time: float,
     phases: Sequence[float],
+    home: np.ndarray,
 ) -> list[PlannedMove]:
-    """Approach, then lift -> transfer -> press per cell, then retreat (see module doc)."""
+    """Ease-in to `home`, approach, then lift -> transfer -> press per cell, then retreat
+    (see module doc); the ease-in's duration is a placeholder until the pose is measured."""
     if not move_time > 0:
         raise ValueError(f"move time must be positive, got {move_time}")
     n = len(hover)
     for c in (start_cell, *cells):
         if not 0 <= c < n:
             raise ValueError(f"cell {c} is not on the {n}-cell board")
-    moves = [PlannedMove(1, 0, start_cell, APPROACH, hover[start_cell].copy(), move_time)]
+    moves = [
+        PlannedMove(1, 0, start_cell, EASE_IN, np.asarray(home, dtype=float).copy(), EASE_MIN_S),
+        PlannedMove(2, 0, start_cell, APPROACH, hover[start_cell].copy(), move_time),
+    ]
     names = (LIFT, TRANSFER, PRESS)
     setpoint, lift = hover[start_cell], hover[start_cell]
     for k, cell in enumerate(cells, start=1):
@@ -216,6 +240,8 @@ def read_log(path: Path) -> LogContents:
 def device_header(info: DeviceInfo) -> dict[str, Any]:
     return {
         "kind": info.kind,
+        "resolution_rad": info.resolution_rad,
+        "touch": info.touch,
         "port": info.port,
         "baud": info.baud,
         "protocol": info.protocol,
@@ -246,6 +272,8 @@ class ReplayResult:
 class _Replay:
     def __init__(self, bridge: Bridge, info: DeviceInfo, task: ReplayTask, log: ReplayLog):
         self.bridge, self.info, self.task, self.log = bridge, info, task, log
+        self.senses_touch = info.touch == "contact"
+        self.steps_done = 0
         self._link_seen = 0
         self._boot = info.boot_id
         st = bridge.status()
@@ -284,11 +312,27 @@ class _Replay:
             )
         return kinds
 
-    def run(self, moves: Sequence[PlannedMove]) -> None:
+    def run(self, moves: Sequence[PlannedMove], stop: threading.Event) -> bool:
+        """Every move, or until `stop` is set; False when stopped early."""
         self.device_events(0)
         self.link_events(0)
         for mv in moves:
+            if stop.is_set():
+                return False
+            if mv.phase == EASE_IN:
+                q = self.bridge.status().q_measured  # the ease-in is timed from the pose
+                mv = dataclasses.replace(mv, duration=ease_duration(q, mv.q_cmd))
             self.step(mv)
+            self.steps_done = mv.step
+        return True
+
+    def to_rest(self, step: int) -> None:
+        """Stop, then back to the home pose at the ease-in speed (after a stop request)."""
+        self.bridge.stop()
+        q = self.bridge.status().q_measured
+        home = self.task.model.home
+        rest = PlannedMove(step, -1, -1, REST, np.asarray(home, float), ease_duration(q, home))
+        self.step(rest)
 
     def _send(self, mv: PlannedMove, record: dict[str, Any]) -> tuple[MoveAck, MoveDone]:
         """One MOVE with a fresh target id, answered and completed; refused -> ReplayError."""
@@ -349,8 +393,9 @@ class _Replay:
         touches = [k for k in kinds if k in (EventKind.TOUCH_DOWN, EventKind.TOUCH_UP)]
         if touches:
             self.touching = touches[-1] == EventKind.TOUCH_DOWN
-        # after a recovery a press's own event may be late, or lost with a reset
-        touch_from_pose = recovered and (mv.phase == PRESS or not touches)
+        # after a recovery a press's own event may be late, or lost with a reset (a device
+        # that senses no touch infers it from the pose itself, knowing more than we do)
+        touch_from_pose = self.senses_touch and recovered and (mv.phase == PRESS or not touches)
         if touch_from_pose:
             self.touching = self.task.model.touching(st.q_measured)
         record.update(
@@ -401,10 +446,22 @@ class _Replay:
         )
 
 
-def replay(bridge: Bridge, info: DeviceInfo, task: ReplayTask, log: ReplayLog) -> ReplayResult:
+class ReplayInterrupted(ReplayError):
+    """A stop request ended the replay; the arm was brought back to rest."""
+
+
+def replay(
+    bridge: Bridge,
+    info: DeviceInfo,
+    task: ReplayTask,
+    log: ReplayLog,
+    stop: threading.Event | None = None,
+) -> ReplayResult:
     """Run the task's moves on a connected bridge, writing every record as it happens.
 
-    Bridge errors and ReplayError propagate after an `end` record that names them."""
+    Bridge errors and ReplayError propagate after an `end` record that names them; a set
+    `stop` ends the replay at the next step with the arm back at rest (ReplayInterrupted)."""
+    stop = stop or threading.Event()
     t0 = time.perf_counter()
     board = task.board
     header = {
@@ -426,7 +483,14 @@ def replay(bridge: Bridge, info: DeviceInfo, task: ReplayTask, log: ReplayLog) -
     header["first_target_id"] = run.base
     log.write(header)
     try:
-        run.run(task.moves)
+        finished = run.run(task.moves, stop)
+        if not finished:
+            done = run.steps_done
+            run.to_rest(len(task.moves) + 1)
+            log.write({"type": "end", "status": "interrupted", "steps": done, "rest": True})
+            raise ReplayInterrupted(f"stopped after step {done} of {len(task.moves)}; arm at rest")
+    except ReplayInterrupted:
+        raise
     except (BridgeError, OSError) as exc:
         run.link_events(-1)
         log.write({"type": "end", "status": "failed", "error": f"{type(exc).__name__}: {exc}"})

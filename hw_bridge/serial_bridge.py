@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -72,6 +73,8 @@ class _Pending:
 class SerialBridge:
     """The MiniARM board over a serial port. Thread-safe; use as a context manager."""
 
+    DONE_KEPT = 64  # completed moves kept for a late wait_done (oldest forgotten first)
+
     def __init__(
         self,
         port: str,
@@ -103,8 +106,9 @@ class SerialBridge:
         self._last_acked = 0
         self._last_done = 0
         self._pending: _Pending | None = None
-        self._done: dict[int, MoveDone] = {}
-        self._done_acks: dict[int, MoveAck] = {}  # from MOVE_DONE, for a lost MOVE reply
+        self._done: OrderedDict[int, MoveDone] = OrderedDict()
+        # from MOVE_DONE, for a lost MOVE reply
+        self._done_acks: OrderedDict[int, MoveAck] = OrderedDict()
         self._events: list[BridgeEvent] = []
         self._q_measured: np.ndarray | None = None
         self._hb_stop = threading.Event()
@@ -124,13 +128,15 @@ class SerialBridge:
 
     def connect(self) -> DeviceInfo:
         with self._lock:
+            self._close_link()  # connect() again: a fresh port and handshake, not a second one
             self._open()
             try:
                 self._with_recovery(self._handshake)
             except BaseException:
                 self._close_link()
                 raise
-        if self._heartbeat:
+        running = self._hb_thread is not None and self._hb_thread.is_alive()
+        if self._heartbeat and not running:  # a second connect() keeps the one heartbeat
             self._hb_stop.clear()
             self._hb_thread = threading.Thread(
                 target=self._heartbeat_loop, name="heartbeat", daemon=True
@@ -353,6 +359,9 @@ class SerialBridge:
                 self._done_acks[msg.target_id] = move_ack(
                     msg.target_id, m.Result.OK, m.Adjust(msg.adjust), msg.q[:, 0], msg.duration_ms
                 )
+                for table in (self._done, self._done_acks):
+                    while len(table) > self.DONE_KEPT:
+                        table.popitem(last=False)
                 self._q_measured = q
             else:
                 q = m.from_urad(msg.q)

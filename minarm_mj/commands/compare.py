@@ -12,7 +12,7 @@ import math
 import sys
 from pathlib import Path
 
-from hw_bridge.compare import DEFAULT_TOLERANCE_RAD, compare_logs
+from hw_bridge.compare import compare_logs
 from hw_bridge.replay import read_log
 from minarm_mj.cli import UsageError
 
@@ -26,15 +26,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tolerance-rad",
         type=float,
-        default=DEFAULT_TOLERANCE_RAD,
+        default=None,
         metavar="X",
-        help=f"largest joint difference of the final measured poses ({DEFAULT_TOLERANCE_RAD:g})",
+        help="largest joint difference of the final measured poses (default: one encoder "
+        "tick of the coarser log, at least 2*pi/4096)",
     )
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
-    if not (math.isfinite(args.tolerance_rad) and args.tolerance_rad >= 0):
+    if args.tolerance_rad is not None and not (
+        math.isfinite(args.tolerance_rad) and args.tolerance_rad >= 0
+    ):
         raise UsageError(f"--tolerance-rad must be >= 0, got {args.tolerance_rad}")
     a, b = read_log(args.log_a), read_log(args.log_b)
     result = compare_logs(a, b, args.tolerance_rad)

@@ -1,11 +1,16 @@
 """`minarm replay`: a run's greedy sequence (or a recorded training episode) on the simulated
-arm (`--port sim`) or the board (`--port /dev/ttyUSB0`), through IK and the same Bridge
-calls, writing the replay log (hw_bridge.replay; schema in docs/protocol.md, "Replay log").
+arm (`--port sim`), the board (`--port /dev/ttyUSB0`) or a Dynamixel servo bus (`--port
+/dev/ttyUSB0 --bus BUS.toml`), through IK and the same Bridge calls, writing the replay log
+(hw_bridge.replay; schema in docs/protocol.md, "Replay log").
 
 The joint targets come from the scene's cell table for the run's board, so they are the
-same bit for bit whatever the bridge. A device whose limits hash or message schema differs
-from the model's is refused before anything moves (exit 2). Exit 1: the replay started
-but could not finish (the log's `end` record says why).
+same bit for bit whatever the bridge. Everything that can be checked is checked before a
+port is opened (move time, bus file), and a device that is not the model's arm (limits
+hash, message schema; on a bus: missing servo, wrong model, hardware error, limits) is
+refused before anything moves (exit 2). The arm eases in to the home pose first; Ctrl-C
+lets the current leg end, stops and returns to rest (exit 130; a second Ctrl-C cuts the
+servos' torque). Exit 1: the replay started but could not finish (the log's `end` record
+says why).
 """
 
 from __future__ import annotations
@@ -13,19 +18,28 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hw_bridge import messages as m
-from hw_bridge.bridge import Bridge, DeviceInfo
-from hw_bridge.errors import BridgeError, IncompatibleFirmware
+from hw_bridge.bridge import MAX_DURATION_MS, Bridge, DeviceInfo
+from hw_bridge.dynamixel.bridge import MAX_PROFILE_MS, DynamixelBridge
+from hw_bridge.dynamixel.bus_file import BusFile, read_bus
+from hw_bridge.errors import BridgeError, BusError, IncompatibleFirmware
 from hw_bridge.replay import (
     CellGrid,
+    ReplayInterrupted,
     ReplayLog,
     ReplayTask,
+    ease_duration,
     plan_moves,
     replay,
 )
@@ -49,11 +63,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--port",
         metavar="PATH",
-        help="'sim' for the simulated arm, else the board's serial port (e.g. /dev/ttyUSB0)",
+        help="'sim' for the simulated arm, else the board's (or with --bus the servo bus's) "
+        "serial port, e.g. /dev/ttyUSB0",
     )
-    parser.add_argument("--baud", type=int, default=1_000_000, help="serial baud rate (1000000)")
     parser.add_argument(
-        "--move-time", type=float, default=1.0, help="seconds per cell move, nominal (1.0)"
+        "--bus",
+        type=Path,
+        metavar="BUS.toml",
+        help="drive a Dynamixel servo bus described by this bus file (minarm calibrate)",
+    )
+    parser.add_argument(
+        "--baud",
+        type=int,
+        default=None,
+        help="serial baud rate (board: 1000000; bus: the bus file's)",
+    )
+    parser.add_argument(
+        "--move-time",
+        type=float,
+        default=1.0,
+        help=f"seconds per cell move, nominal (1.0; at most {MAX_DURATION_MS // 1000})",
     )
     parser.add_argument(
         "--log",
@@ -62,7 +91,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="replay log to write (default RUN_DIR/replay-<sim|serial>-<time>.jsonl)",
     )
     parser.add_argument(
-        "--dry-run", action="store_true", help="print the plan (cells, q_cmd) and move nothing"
+        "--dry-run",
+        action="store_true",
+        help="print the plan (cells, q_cmd) and move nothing; with --bus, read the servos "
+        "first (torque stays off)",
     )
     parser.add_argument(
         "--episode",
@@ -144,7 +176,8 @@ def make_task(
     table = scene.cell_table
     if table is None:
         raise UsageError("the scene has no cell table")
-    moves = plan_moves(table.hover, table.touch, start.position, cells, move_time, PHASES)
+    home = scene.kin.home
+    moves = plan_moves(table.hover, table.touch, start.position, cells, move_time, PHASES, home)
     grid = CellGrid(
         scene.cell_centres[:, :2].copy(), scene.model.geom_size[scene.cell_geom_ids, :2].copy()
     )
@@ -170,22 +203,32 @@ def scene_for(board: Board) -> Scene:
     return build_scene(BoardLayout(board.rows, board.cols))
 
 
-def open_bridge(port: str, baud: int, scene: Scene, realtime: bool = False) -> Bridge:
-    """SimBridge for 'sim', else a SerialBridge that insists on the model's limits."""
+def open_bridge(
+    port: str,
+    baud: int | None,
+    scene: Scene,
+    realtime: bool = False,
+    bus: BusFile | None = None,
+) -> Bridge:
+    """SimBridge for 'sim'; DynamixelBridge with a bus file; else a SerialBridge; the last
+    two insist on the model's limits."""
     if port == SIM_PORT:
         return SimBridge(scene, realtime=realtime)
-    return SerialBridge(port, baud, config=scene_arm_config(scene))
+    if bus is not None:
+        return DynamixelBridge(bus, scene_arm_config(scene), port=port, baud=baud)
+    return SerialBridge(port, baud or 1_000_000, config=scene_arm_config(scene))
 
 
 def connect(bridge: Bridge, task: ReplayTask) -> DeviceInfo:
     """Connect, refusing (one line, exit 2) a device that is not the model's arm."""
     try:
         info = bridge.connect()
-    except IncompatibleFirmware as exc:
+    except (IncompatibleFirmware, BusError) as exc:
         raise UsageError(f"refusing to replay: {exc}") from None
     except BridgeError as exc:
         raise UsageError(f"cannot connect: {exc}") from None
-    if info.limits_hash != task.model.limits_hash or info.schema_hash != m.SCHEMA_HASH:
+    schema_ok = info.kind != "serial" or info.schema_hash == m.SCHEMA_HASH
+    if info.limits_hash != task.model.limits_hash or not schema_ok:
         bridge.close()
         raise UsageError(
             f"refusing to replay: device limits hash {info.limits_hash:08x} / schema "
@@ -194,7 +237,7 @@ def connect(bridge: Bridge, task: ReplayTask) -> DeviceInfo:
     return info
 
 
-def _dry_run(task: ReplayTask, as_json: bool) -> int:
+def _dry_run(task: ReplayTask, as_json: bool, servos: dict[str, object] | None = None) -> int:
     board = task.board
     plan = [
         {
@@ -215,9 +258,20 @@ def _dry_run(task: ReplayTask, as_json: bool) -> int:
         "moves": plan,
         **task.header,
     }
+    if servos is not None:
+        home = task.model.home
+        doc["servos"] = servos
+        doc["ease_in_s"] = ease_duration(np.asarray(servos["q_measured"]), home)
     if as_json:
         print(json.dumps(doc))
         return 0
+    if servos is not None:
+        q = " ".join(f"{v:+.4f}" for v in servos["q_measured"])  # type: ignore[attr-defined]
+        print(
+            f"servos {servos['servos']} read, torque left off; measured q {q}; "
+            f"the ease-in to home would take {doc['ease_in_s']:.1f} s",
+            file=sys.stderr,
+        )
     print(
         f"board {doc['board']} start {doc['start']} cells {doc['cells']} "
         f"({len(plan)} moves, {task.header.get('source', '')})",
@@ -233,31 +287,82 @@ def _dry_run(task: ReplayTask, as_json: bool) -> int:
     return 0
 
 
-def run(args: argparse.Namespace) -> int:
-    if not args.move_time > 0 or args.move_time == float("inf"):
-        raise UsageError(f"--move-time must be a positive number, got {args.move_time}")
-    if args.baud <= 0:
+def _check_options(args: argparse.Namespace) -> BusFile | None:
+    """Everything that can be refused without a port (one line, exit 2); the bus file."""
+    longest = MAX_PROFILE_MS / 1e3 if args.bus else MAX_DURATION_MS / 1e3
+    least = 0.001 / min(PHASES)  # every leg at least one whole millisecond
+    if not (math.isfinite(args.move_time) and least <= args.move_time <= longest):
+        raise UsageError(
+            f"--move-time must be {least:g}..{longest:g} s (every leg one servo profile), "
+            f"got {args.move_time}"
+        )
+    if args.baud is not None and args.baud <= 0:
         raise UsageError("--baud must be positive")
-    if not args.dry_run and not args.port:
+    if not args.dry_run and not args.port and not args.bus:
         raise UsageError("--port is required (sim, or a serial port), unless --dry-run")
+    if args.bus is None:
+        return None
+    if args.port == SIM_PORT:
+        raise UsageError("--bus drives a servo bus: give its serial port, not 'sim'")
+    return read_bus(args.bus)  # BusFileError: a ValueError, one line
+
+
+def _interruptible() -> threading.Event:
+    """Ctrl-C sets the event (the replay stops at the next leg and returns to rest); a
+    second Ctrl-C raises KeyboardInterrupt as usual (the e-stop path)."""
+    stop = threading.Event()
+
+    def on_sigint(signum: int, frame: object) -> None:
+        if stop.is_set():
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        stop.set()
+        print("minarm replay: stopping after this leg, then back to rest", file=sys.stderr)
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, on_sigint)
+    return stop
+
+
+def run(args: argparse.Namespace) -> int:
+    bus = _check_options(args)
     source = load_source(args.run_dir, args.episode)
     scene = scene_for(source.board)
     task = make_task(
         scene, source.board, source.start, source.cells, source.v_b, args.move_time, source.header
     )
+    port = args.port or (bus.port if bus else None)
     if args.dry_run:
-        return _dry_run(task, args.json)
-    bridge = open_bridge(args.port, args.baud, scene, args.realtime)
-    kind = "sim" if args.port == SIM_PORT else "serial"
+        if bus is None or port is None:
+            return _dry_run(task, args.json)
+        reader = DynamixelBridge(bus, task.model, port=port, baud=args.baud)
+        try:
+            servos = reader.inspect()
+        except BridgeError as exc:
+            raise UsageError(f"cannot read the servos: {exc}") from None
+        return _dry_run(task, args.json, servos)
+    assert port is not None
+    bridge = open_bridge(port, args.baud, scene, args.realtime, bus)
+    kind = "sim" if port == SIM_PORT else ("bus" if bus else "serial")
     path = args.log or args.run_dir / f"replay-{kind}-{time.strftime('%Y%m%d-%H%M%S')}.jsonl"
     info = connect(bridge, task)
+    stop = _interruptible()
     try:
         with ReplayLog(path) as log:
-            result = replay(bridge, info, task, log)
+            result = replay(bridge, info, task, log, stop)
+    except ReplayInterrupted as exc:
+        print(f"minarm replay: {exc} (log: {path})", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        bridge.estop()
+        print(f"minarm replay: interrupted twice: torque off (log: {path})", file=sys.stderr)
+        return 130
     except BridgeError as exc:
         print(f"minarm replay: failed: {exc} (log: {path})", file=sys.stderr)
         return 1
     finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.default_int_handler)
         bridge.close()
     board = task.board
     summary = {

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from hw_bridge.bridge import ArmConfig, Bridge, BridgeEvent
-from hw_bridge.emulator import DeviceEmulator, Executed
+from hw_bridge.emulator.board import BoardEmulator, Executed
 from hw_bridge.serial_bridge import SerialBridge
+from minarm_mj.physics_arm import PhysicsArm
 from minarm_mj.scene import Scene, build_scene
 
 N = 7
@@ -47,13 +48,21 @@ def scene() -> Scene:
     return build_scene()
 
 
-@pytest.fixture
-def make_emulator(tmp_path: Path) -> Iterator[Callable[..., DeviceEmulator]]:
-    started: list[DeviceEmulator] = []
+def physics_arm() -> PhysicsArm:
+    """The simulator's arm for an emulator (its own scene: the emulator steps it in a thread)."""
+    return PhysicsArm(build_scene(check_reach=False))
 
-    def factory(**kwargs: object) -> DeviceEmulator:
+
+@pytest.fixture
+def make_emulator(tmp_path: Path) -> Iterator[Callable[..., BoardEmulator]]:
+    """The board; `arm=physics_arm()` puts the simulator's arm behind it, else (or with
+    `config=`) the kinematic link-test arm."""
+    started: list[BoardEmulator] = []
+
+    def factory(**kwargs: object) -> BoardEmulator:
         kwargs.setdefault("link", str(tmp_path / f"ttyEMU{len(started)}"))
-        emu = DeviceEmulator(kwargs.pop("config", None) or make_config(), **kwargs).start()
+        arm = kwargs.pop("arm", None) or kwargs.pop("config", None) or make_config()
+        emu = BoardEmulator(arm, **kwargs).start()  # type: ignore[arg-type]
         started.append(emu)
         return emu
 
@@ -66,7 +75,7 @@ def make_emulator(tmp_path: Path) -> Iterator[Callable[..., DeviceEmulator]]:
 def make_bridge() -> Iterator[Callable[..., SerialBridge]]:
     opened: list[SerialBridge] = []
 
-    def factory(emu: DeviceEmulator, **kwargs: object) -> SerialBridge:
+    def factory(emu: BoardEmulator, **kwargs: object) -> SerialBridge:
         kwargs.setdefault("config", make_config())
         kwargs.setdefault("seed", 1)
         bridge = SerialBridge(emu.port, emu.baud, **kwargs)  # type: ignore[arg-type]

@@ -33,7 +33,7 @@ def test_emulator_command_serves_the_model_arm(tmp_path: Path) -> None:
             q = config.home + 0.1
             assert bridge.move(1, q, 0.05).accepted
             done = bridge.wait_done(1)
-            assert done.result == DoneResult.REACHED and np.allclose(done.q_measured, q)
+            assert done.result == DoneResult.REACHED and np.allclose(done.q_measured, q, atol=5e-4)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20)
         assert proc.returncode == 0 and "1 moves executed" in err
@@ -60,8 +60,8 @@ def test_bad_fault_spec_is_one_line_usage_error() -> None:
     [
         ["--watchdog-ms", "-5"],
         ["--watchdog-ms", "nan"],
-        ["--lag-ms", "nan"],
-        ["--noise-urad", "-1"],
+        ["--latency-ms", "-1"],
+        ["--watchdog-ms", "inf"],
         ["--latency-ms", "nan"],
         ["--baud", "0"],
     ],

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from hw_bridge.bridge import AckStatus, ArmConfig
-from hw_bridge.emulator import DeviceEmulator
+from hw_bridge.emulator.arm import KinematicArm
+from hw_bridge.emulator.board import BoardFirmware
+from hw_bridge.emulator.host import PtyDevice
 from hw_bridge.errors import (
     IncompatibleFirmware,
     LimitsMismatch,
@@ -281,13 +283,14 @@ def test_wait_done_allows_for_the_stretched_duration(make_emulator, make_bridge)
     assert bridge.wait_done(1).result == DoneResult.REACHED
 
 
-class _UnknownState(DeviceEmulator):
-    def _state(self) -> int:  # type: ignore[override]
+class _UnknownState(BoardFirmware):
+    def _state(self) -> int:
         return 9  # a state code the protocol does not define
 
 
 def test_unknown_code_from_the_device_is_incompatible_firmware(tmp_path) -> None:
-    emu = _UnknownState(make_config(), str(tmp_path / "tty")).start()
+    firmware = _UnknownState(KinematicArm(make_config()))
+    emu = PtyDevice(firmware, str(tmp_path / "tty")).start()
     bridge = SerialBridge(emu.port, config=make_config(), heartbeat=None)
     try:
         bridge.connect()

@@ -105,7 +105,7 @@ def test_overlong_run_is_dropped_then_decoder_resyncs() -> None:
 
 
 def test_lying_length_field_is_rejected() -> None:
-    from hw_bridge.emulator import _bogus_length
+    from hw_bridge.emulator.board import _bogus_length
 
     decoder = FrameDecoder()
     assert decoder.feed(_bogus_length(encode_frame(0x82, 1, 2, 0, b"abc"))) == []

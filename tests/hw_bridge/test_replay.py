@@ -17,7 +17,7 @@ import pytest
 from hw_bridge import messages as m
 from hw_bridge.bridge import ArmConfig
 from hw_bridge.compare import compare_logs
-from hw_bridge.emulator import DeviceEmulator
+from hw_bridge.emulator.board import BoardEmulator
 from hw_bridge.replay import (
     PRESS,
     LogContents,
@@ -35,7 +35,7 @@ from minarm_mj.commands.emulator import model_arm_config
 from minarm_mj.commands.replay import connect, load_source, make_task, open_bridge
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import Simulator
-from tests.hw_bridge.conftest import assert_exactly_once
+from tests.hw_bridge.conftest import assert_exactly_once, physics_arm
 
 MOVE_TIME = 0.3
 
@@ -90,8 +90,9 @@ def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
     cells = [7, 7, 4]
     sim = Simulator(scene, move_time=5.0)
     sim.rest_above(6)
-    moves = plan_moves(table.hover, table.touch, 6, cells, 5.0, PHASES)
-    assert [moves[0].phase, moves[-1].phase] == ["approach", "retreat"]
+    moves = plan_moves(table.hover, table.touch, 6, cells, 5.0, PHASES, scene.kin.home)
+    assert [mv.phase for mv in moves[:2]] == ["ease_in", "approach"]
+    assert moves[-1].phase == "retreat" and np.array_equal(moves[0].q_cmd, scene.kin.home)
     assert np.array_equal(moves[-1].q_cmd, table.hover[4])
     for k, cell in enumerate(cells, start=1):
         trajectory = sim.press_trajectory(table.hover[cell], table.touch[cell])
@@ -105,7 +106,7 @@ def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
 def test_sim_and_emulator_replays_compare_equal(
     run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
 ) -> None:
-    emu = make_emulator(config=model_arm_config())
+    emu = make_emulator(arm=physics_arm())
     _replay(emu.port, scene, task, tmp_path / "serial.jsonl")
     _replay("sim", scene, task, tmp_path / "sim.jsonl")
     a, b = read_log(tmp_path / "serial.jsonl"), read_log(tmp_path / "sim.jsonl")
@@ -131,7 +132,7 @@ def test_replay_with_faults_compares_equal_and_lists_reissues(
     scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
 ) -> None:
     # every kind of the matrix a pty can express but "gone", about every 8th frame
-    emu = make_emulator(config=model_arm_config(), faults="every=8,seed=4")
+    emu = make_emulator(arm=physics_arm(), faults="every=8,seed=4")
     _replay(emu.port, scene, task, tmp_path / "faults.jsonl")
     _replay("sim", scene, task, tmp_path / "sim.jsonl")
     a = read_log(tmp_path / "faults.jsonl")
@@ -191,7 +192,7 @@ def test_a_foreign_device_is_refused_before_anything_moves(
     mismatch: str, run_dir: Path, make_emulator, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     if mismatch == "limits":
-        emu: DeviceEmulator = make_emulator(config=_foreign_config())
+        emu: BoardEmulator = make_emulator(config=_foreign_config())
     else:
         emu = make_emulator(config=model_arm_config(), schema_hash=m.SCHEMA_HASH ^ 1)
     log = tmp_path / "refused.jsonl"
@@ -275,3 +276,14 @@ def test_link_entries_appended_meanwhile_are_not_lost(tmp_path: Path) -> None:
             run.link_events(step)
     written = [json.loads(line)["n"] for line in (tmp_path / "link.jsonl").read_text().split()]
     assert written == [0, 1, 2]
+
+
+@pytest.mark.parametrize("move_time", ["1e9", "61", "0.001", "nan", "-1"])
+def test_a_move_time_no_device_can_run_is_refused_before_connecting(
+    move_time: str, run_dir: Path, make_emulator, capsys: pytest.CaptureFixture
+) -> None:
+    emu = make_emulator(config=model_arm_config())
+    code = main(["replay", str(run_dir), "--port", emu.port, "--move-time", move_time])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "--move-time" in err
+    assert emu.counters.rx_frames == 0 and emu.record == []

@@ -1,0 +1,576 @@
+"""`DynamixelBridge`: the Bridge over a Dynamixel servo bus driven straight from the PC
+(a USB-RS485 adapter such as U2D2) with the vendor's SDK, Protocol 2.0 (X series) or 1.0
+(RX series), chosen by the bus file.
+
+Moves are planned on the host with the one copy of the limit and velocity rules
+(`plan_move`), converted to ticks through the calibration, and written to all servos in
+one SYNC_WRITE (2.0: Profile Acceleration, Profile Velocity = the duration in ms, Goal
+Position; 1.0: Goal Position and a Moving Speed per joint from its distance), so that the
+joints start and arrive together. A SYNC_WRITE has no status packet, so the goals are read
+back and re-sent to any servo that did not take them. Goals are absolute: re-sending one
+never moves a joint twice, which makes a replay exactly-once without sequence numbers
+(docs/hardware.md). Target ids are the host's own (the servos know none): strictly
+increasing, an old one is DUPLICATE.
+
+How a move ended is read from the servos once they stop moving: Protocol 2.0's Moving
+Status (In-Position: REACHED; Following Error: TIMEOUT; neither: STALL, held short of the
+goal); Protocol 1.0 has no such register: a servo still loaded after it stopped is held
+(STALL), one still moving past the settle time TIMEOUT. A servo bus senses no touch: touch
+events come from the measured pose by the model's touch rule (DeviceInfo.touch = "pose").
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hw_bridge import messages as m
+from hw_bridge.bridge import (
+    ArmConfig,
+    BridgeEvent,
+    BridgeStatus,
+    DeviceInfo,
+    MoveAck,
+    MoveDone,
+    gate_move,
+    move_ack,
+    move_request,
+    plan_move,
+)
+from hw_bridge.dynamixel.access import BusAccess
+from hw_bridge.dynamixel.bus_file import BusFile, JointServo, limit_ticks
+from hw_bridge.dynamixel.tables import (
+    FOLLOWING_ERROR,
+    IN_POSITION,
+    RX_SPEED_UNIT,
+    RX_TABLE,
+    X_TABLE,
+)
+from hw_bridge.errors import (
+    BusError,
+    LimitsMismatch,
+    LimitsOutOfRange,
+    MoveTimeout,
+    ServoFault,
+    ServoMissing,
+    WrongModel,
+)
+
+LIMIT_SLACK_TICKS = 2  # the emulator's rule too (hw_bridge.emulator.bus)
+MAX_PROFILE_MS = 32737  # Profile Velocity's range in time-based mode
+POLL_S = 0.02  # between status polls once a move's profile has ended
+SETTLE_S = 0.5  # the protocol's settle time after the profile, before TIMEOUT
+DEADLINE_MARGIN_S = 0.5
+STALL_LOAD = 0.006  # Protocol 1.0: Present Load above this share of the maximum = held
+STOP_MS = 100  # a STOP's profile: from where the setpoint is to the present pose
+DONE_KEPT = 64  # completed moves remembered for a late wait_done
+
+
+@dataclass
+class _Move:
+    target_id: int
+    ticks: dict[int, int]  # goal by servo id
+    q_urad: np.ndarray  # the plan's exact target (the next move plans from it)
+    duration_ms: int
+    started: float  # monotonic time of the goal write
+
+
+class DynamixelBridge:
+    """A Dynamixel bus behind the Bridge interface. Thread-safe; use as a context manager."""
+
+    def __init__(
+        self,
+        bus: BusFile,
+        config: ArmConfig,
+        *,
+        port: str | None = None,
+        baud: int | None = None,
+        retries: int = 4,
+        reconnect_timeout: float = 2.0,
+        release_on_close: bool = False,
+        seed: int | None = None,
+    ) -> None:
+        bus.check_joints(config.joint_names)
+        self.bus_file = bus
+        self.port = port or bus.port
+        self.baud = baud or bus.baud
+        self.protocol = bus.protocol
+        self._config = config
+        self.release_on_close = release_on_close
+        self.table = X_TABLE if self.protocol == 2 else RX_TABLE
+        self.joints = bus.joints
+        self.ids = [j.servo_id for j in bus.joints]
+        self.access = BusAccess(
+            self.port,
+            self.baud,
+            self.protocol,
+            {j.servo_id: j.label for j in bus.joints},
+            retries=retries,
+            reconnect_timeout=reconnect_timeout,
+        )
+        self.resolution = max(j.model.resolution for j in bus.joints)
+        self._rng = random.Random(seed)
+        self._lock = threading.RLock()
+        self._limits: dict[int, tuple[int, int]] = {}
+        self._info: DeviceInfo | None = None
+        self._t0 = time.monotonic()
+        self._reset_state(np.asarray(config.home, dtype=float))
+        self.log: list[dict[str, Any]] = []  # link events for the replay log
+
+    def _reset_state(self, q: np.ndarray) -> None:
+        self._goal_urad = m.to_urad(q)
+        self._ticks = self._to_ticks(q)
+        self._pending: _Move | None = None
+        self._last_target = self._done_target = 0
+        self._done_result = m.DoneResult.REACHED
+        self._done: OrderedDict[int, MoveDone] = OrderedDict()
+        self._faults = 0
+        self._events: list[BridgeEvent] = []
+        self._q = q.copy()
+        self._touching = self._config.touching(q)
+
+    # ---- registers -------------------------------------------------------------------------
+
+    def _span(self, first: str, last: str) -> tuple[int, int]:
+        return self.table.span(first, last)
+
+    def _addr(self, name: str) -> int:
+        return self.table[name].addr
+
+    def _read_each(self, name: str, signed: bool = False) -> dict[int, int]:
+        reg = self.table[name]
+        data = self.access.group_read(self.ids, reg.addr, reg.size)
+        return {i: int.from_bytes(d, "little", signed=signed) for i, d in data.items()}
+
+    def _positions(self) -> np.ndarray:
+        """Present positions as joint angles, read until two reads agree (a status packet
+        delayed from an earlier read can slip into one read, never into two alike)."""
+        signed = self.protocol == 2
+        last = self._read_each("present_position", signed)
+        for _ in range(3):
+            again = self._read_each("present_position", signed)
+            if again == last:
+                break
+            last = again
+        q = np.array([j.angle(last[j.servo_id]) for j in self.joints])
+        self._q = q
+        return q
+
+    # ---- connection ----------------------------------------------------------------------------
+
+    def __enter__(self) -> DynamixelBridge:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _open_and_find(self) -> dict[int, int]:
+        """Open the port, ping every servo of the bus file, check the models; firmware by id."""
+        self.access.close()
+        self.access.open()
+        found = {i: self.access.ping(i) for i in self.ids}
+        missing = [j for j in self.joints if found[j.servo_id] is None]
+        if len(missing) == len(self.joints):
+            raise ServoMissing(
+                f"no servo answered on {self.port} at {self.baud} baud (Protocol "
+                f"{self.protocol}.0): power, wiring, baud rate or protocol of the bus file?"
+            )
+        if missing:
+            names = ", ".join(j.label for j in missing)
+            raise ServoMissing(f"{names} did not answer a ping: wiring, power or its id?")
+        for j in self.joints:
+            if found[j.servo_id] != j.model.number:
+                raise WrongModel(
+                    f"{j.label} is model number {found[j.servo_id]}, the bus file says "
+                    f"{j.model.name} ({j.model.number})"
+                )
+        reg = self.table["firmware_version"]
+        return {i: self.access.read_int(i, reg.addr, 1) for i in self.ids[:1]}
+
+    def inspect(self) -> dict[str, Any]:
+        """Read-only: models, errors and present pose, nothing written (replay --dry-run)."""
+        with self._lock:
+            try:
+                self._open_and_find()
+                self._check_hardware()
+                q = self._positions()
+            finally:
+                self.access.close()
+        return {
+            "port": self.port,
+            "baud": self.baud,
+            "protocol": self.protocol,
+            "servos": [
+                {"joint": j.name, "id": j.servo_id, "model": j.model.name} for j in self.joints
+            ],
+            "q_measured": q.tolist(),
+        }
+
+    def connect(self) -> DeviceInfo:
+        """Find the servos, set them up (torque off only where EEPROM must change), write the
+        present pose as the goal, then enable torque: nothing moves."""
+        with self._lock:
+            try:
+                firmware = self._open_and_find()
+                self._check_hardware()
+                self._limits = self._servo_limits()
+                self._configure()
+                q = self._positions()
+                self._reset_state(q)
+                self._hold_here(q)
+                self._set_torque(True)
+            except BaseException:
+                self.access.close()
+                raise
+            self._t0 = time.monotonic()
+            self._info = DeviceInfo(
+                "dynamixel",
+                self.port,
+                self.baud,
+                self.protocol,
+                (next(iter(firmware.values())), 0, 0),
+                0,
+                self._rng.getrandbits(32) | 1,
+                self._config.limits_hash,
+                m.ResetCause.POWER_ON,
+                resolution_rad=self.resolution,
+                touch="pose",
+            )
+            return self._info
+
+    def close(self) -> None:
+        with self._lock:
+            if self._info is not None and self.release_on_close:
+                self.access.broadcast_write(self._addr("torque_enable"), b"\x00")
+            self.access.close()
+            self._info = None
+
+    @property
+    def info(self) -> DeviceInfo | None:
+        return self._info
+
+    @property
+    def config(self) -> ArmConfig:
+        return self._config
+
+    def _check_hardware(self) -> None:
+        if self.protocol == 2:  # (1.0: any status packet carries the error bits, checked)
+            self._read_each("hardware_error_status")  # the alert bit raises, naming the cause
+
+    def _servo_limits(self) -> dict[int, tuple[int, int]]:
+        cfg = self._config
+        out = {}
+        for k, j in enumerate(self.joints):
+            try:
+                out[j.servo_id] = limit_ticks(
+                    j, float(cfg.lower[k]), float(cfg.upper[k]), LIMIT_SLACK_TICKS
+                )
+            except ValueError as exc:
+                raise LimitsOutOfRange(str(exc)) from None
+        return out
+
+    def _wanted_eeprom(self, j: JointServo) -> dict[str, int]:
+        lo, hi = self._limits[j.servo_id]
+        if self.protocol == 2:
+            return {
+                "return_delay_time": 0,
+                "drive_mode": 4,  # time-based profile, normal direction
+                "operating_mode": 3,  # position control
+                "homing_offset": 0,  # the bus file's offset is the only one
+                "max_position_limit": hi,
+                "min_position_limit": lo,
+            }
+        return {"return_delay_time": 0, "cw_angle_limit": lo, "ccw_angle_limit": hi}
+
+    def _configure(self) -> None:
+        """Write only the EEPROM values that differ (a servo's torque goes off for it)."""
+        names = list(self._wanted_eeprom(self.joints[0]))
+        for j in self.joints:
+            wanted = self._wanted_eeprom(j)
+            have = {n: self._read_reg(j.servo_id, n) for n in names}
+            wrong = [n for n in names if have[n] != wanted[n]]
+            if not wrong:
+                continue
+            if self.protocol == 2:
+                self.access.write(j.servo_id, self._addr("torque_enable"), b"\x00")
+            for name in wrong:
+                reg = self.table[name]
+                self.access.write(
+                    j.servo_id,
+                    reg.addr,
+                    wanted[name].to_bytes(reg.size, "little", signed=reg.signed),
+                )
+            back = {n: self._read_reg(j.servo_id, n) for n in wrong}
+            bad = [n for n in wrong if back[n] != wanted[n]]
+            if bad:
+                raise LimitsMismatch(
+                    f"{j.label}: {', '.join(bad)} read back {[back[n] for n in bad]}, wrote "
+                    f"{[wanted[n] for n in bad]}: the servo keeps other settings"
+                )
+
+    def _read_reg(self, servo_id: int, name: str) -> int:
+        reg = self.table[name]
+        return self.access.read_int(servo_id, reg.addr, reg.size, reg.signed)
+
+    def _set_torque(self, on: bool) -> None:
+        addr = self._addr("torque_enable")
+        for i in self.ids:
+            self.access.write(i, addr, b"\x01" if on else b"\x00")
+        back = self._read_each("torque_enable")
+        off = [j.label for j in self.joints if back[j.servo_id] != int(on)]
+        if off:
+            raise ServoFault(f"{', '.join(off)}: torque did not turn {'on' if on else 'off'}")
+
+    def _hold_here(self, q: np.ndarray) -> None:
+        """Goal = present pose (before torque goes on, or to stop)."""
+        ticks = self._to_ticks(q)
+        self._write_goals(ticks, STOP_MS)
+        self._ticks = ticks
+
+    def _to_ticks(self, q: np.ndarray) -> dict[int, int]:
+        """Goal ticks for joint angles, inside each servo's position limits."""
+        out = {}
+        for j, angle in zip(self.joints, q, strict=True):
+            lo, hi = self._limits.get(j.servo_id, (0, j.model.max_tick))
+            out[j.servo_id] = min(max(round(j.raw(float(angle))), lo), hi)
+        return out
+
+    def _goal_records(
+        self, ticks: dict[int, int], duration_ms: int
+    ) -> tuple[int, int, dict[int, bytes]]:
+        if self.protocol == 2:
+            addr, length = self._span("profile_acceleration", "goal_position")
+            data = {
+                i: (duration_ms // 4).to_bytes(4, "little")
+                + duration_ms.to_bytes(4, "little")
+                + ticks[i].to_bytes(4, "little")
+                for i in ticks
+            }
+            return addr, length, data
+        addr, length = self._span("goal_position", "moving_speed")
+        data = {}
+        for j in self.joints:
+            if j.servo_id not in ticks:
+                continue
+            distance = abs(ticks[j.servo_id] - self._ticks[j.servo_id]) / j.model.ticks_per_rad
+            speed = distance / (duration_ms / 1e3) / RX_SPEED_UNIT
+            units = min(1023, max(1, round(speed)))
+            data[j.servo_id] = ticks[j.servo_id].to_bytes(2, "little") + units.to_bytes(2, "little")
+        return addr, length, data
+
+    def _write_goals(self, ticks: dict[int, int], duration_ms: int) -> int:
+        """One SYNC_WRITE, then read back; re-send to the servos that did not take it."""
+        addr, length, data = self._goal_records(ticks, duration_ms)
+        todo = dict(data)
+        for attempt in range(self.access.retries + 1):
+            self.access.sync_write(addr, length, todo)
+            back = self.access.group_read(list(todo), addr, length)
+            todo = {i: d for i, d in todo.items() if back[i] != d}
+            if not todo:
+                return attempt
+        names = ", ".join(self.access.label(i) for i in todo)
+        raise BusError(f"{names}: the goal did not take after {self.access.retries + 1} writes")
+
+    # ---- moves ---------------------------------------------------------------------------------
+
+    def move(
+        self, target_id: int, q: np.ndarray, duration: float, *, clamp: bool = False
+    ) -> MoveAck:
+        q_urad, duration_ms = move_request(self._config, target_id, q, duration)
+        with self._lock:
+            busy = self._pending is not None and not self._poll_done()
+            refused = gate_move(target_id, self._last_target, self._faults, busy)
+            if refused is None and duration_ms > MAX_PROFILE_MS:
+                reason = f"{duration_ms} ms is longer than a servo profile ({MAX_PROFILE_MS} ms)"
+                return move_ack(
+                    target_id, m.Result.BAD_REQUEST, m.Adjust.NONE, q_urad, duration_ms, reason
+                )
+            if refused is not None:
+                return move_ack(target_id, refused, m.Adjust.NONE, q_urad, duration_ms)
+            plan = plan_move(self._config, self._goal_urad, q_urad, duration_ms, clamp)
+            if not plan.accepted or plan.duration_ms > MAX_PROFILE_MS:
+                result = plan.result if not plan.accepted else m.Result.BAD_REQUEST
+                why = plan.reason or f"stretched to {plan.duration_ms} ms, over {MAX_PROFILE_MS}"
+                return move_ack(target_id, result, plan.adjust, plan.q_urad, plan.duration_ms, why)
+            target = m.from_urad(plan.q_urad)
+            ticks = self._to_ticks(target)
+            before = self.access.counters.retries
+            self._write_goals(ticks, plan.duration_ms)
+            self._ticks = ticks
+            self._pending = _Move(target_id, ticks, plan.q_urad, plan.duration_ms, time.monotonic())
+            self._goal_urad = plan.q_urad.astype(np.int64)
+            self._last_target = target_id
+            executed = np.array([j.angle(ticks[j.servo_id]) for j in self.joints])
+            ack = move_ack(
+                target_id, m.Result.OK, plan.adjust, m.to_urad(executed), plan.duration_ms
+            )
+            return MoveAck(**{**ack.__dict__, "retries": self.access.counters.retries - before})
+
+    def _poll_done(self) -> bool:
+        """One look at the servos; True (and the move finished) once they have stopped."""
+        p = self._pending
+        assert p is not None
+        elapsed = time.monotonic() - p.started
+        if elapsed < p.duration_ms / 1e3:
+            return False
+        if self.protocol == 2:
+            addr, length = self._span("moving", "moving_status")
+            data = self.access.group_read(self.ids, addr, length)
+            moving = any(d[0] for d in data.values())
+            status = [d[1] for d in data.values()]
+        else:
+            addr, length = self._span("present_position", "moving")
+            data = self.access.group_read(self.ids, addr, length)
+            moving = any(d[-1] for d in data.values())
+            loads = [int.from_bytes(d[4:6], "little") & 1023 for d in data.values()]
+        late = elapsed > p.duration_ms / 1e3 + SETTLE_S + DEADLINE_MARGIN_S
+        if moving and not late:
+            return False
+        if moving:
+            result = m.DoneResult.TIMEOUT
+        elif self.protocol == 2:
+            if all(s & IN_POSITION for s in status):
+                result = m.DoneResult.REACHED
+            elif any(s & FOLLOWING_ERROR for s in status):
+                result = m.DoneResult.TIMEOUT
+            else:
+                result = m.DoneResult.STALL
+        else:
+            held = max(loads) > STALL_LOAD * 1023
+            result = m.DoneResult.STALL if held else m.DoneResult.REACHED
+        self._finish(result, self._positions())
+        return True
+
+    def _finish(self, result: m.DoneResult, q: np.ndarray) -> None:
+        p = self._pending
+        assert p is not None
+        self._pending = None
+        self._done_target, self._done_result = p.target_id, result
+        q_wire = m.from_urad(m.to_urad(q))
+        self._done[p.target_id] = MoveDone(p.target_id, result, q_wire, self._device_time())
+        while len(self._done) > DONE_KEPT:
+            self._done.popitem(last=False)
+        # held short of a goal that lies in the board: that is the board holding it
+        held = result in (m.DoneResult.STALL, m.DoneResult.TIMEOUT)
+        self._sense_touch(q, held and self._config.touching(m.from_urad(p.q_urad)))
+
+    def _sense_touch(self, q: np.ndarray, held: bool = False) -> None:
+        """The model's touch rule on the measured pose (a servo bus senses no contact)."""
+        touching = held or self._config.touching(q)
+        if touching != self._touching:
+            self._touching = touching
+            kind = m.EventKind.TOUCH_DOWN if touching else m.EventKind.TOUCH_UP
+            self._events.append(BridgeEvent(kind, self._device_time(), m.from_urad(m.to_urad(q))))
+
+    def _device_time(self) -> float:
+        return time.monotonic() - self._t0
+
+    def wait_done(self, target_id: int, timeout: float | None = None) -> MoveDone:
+        with self._lock:
+            p = self._pending
+            if target_id not in self._done and (p is None or p.target_id != target_id):
+                raise MoveTimeout(f"target {target_id}: no such move is running or finished")
+            wait = (p.started + p.duration_ms / 1e3 - time.monotonic()) if p else 0.0
+            limit = (p.duration_ms / 1e3 if p else 0.0) + SETTLE_S + 2 * DEADLINE_MARGIN_S
+        deadline = time.monotonic() + (limit if timeout is None else timeout)
+        if wait > 0:
+            time.sleep(wait)  # nothing to learn before the profile ends
+        while True:
+            with self._lock:
+                done = self._done.get(target_id)
+                if done is None and self._pending is not None and self._poll_done():
+                    done = self._done.get(target_id)
+                if done is not None:
+                    return self._done.pop(target_id)
+            if time.monotonic() > deadline:
+                raise MoveTimeout(
+                    f"target {target_id}: the servos did not stop within the deadline"
+                )
+            time.sleep(POLL_S)
+
+    # ---- the rest of the Bridge ------------------------------------------------------------------
+
+    def status(self) -> BridgeStatus:
+        with self._lock:
+            if self._pending is not None:
+                self._poll_done()
+            q = self._positions()
+            if self._pending is None and self._done_result == m.DoneResult.REACHED:
+                self._sense_touch(q)
+            idle = m.State.HOLD if self._faults else m.State.IDLE
+            state = m.State.MOVING if self._pending is not None else idle
+            return BridgeStatus(
+                state,
+                m.Fault(self._faults),
+                self._info.boot_id if self._info else 0,
+                self._last_target,
+                self._done_target,
+                self._done_result,
+                m.from_urad(m.to_urad(q)),
+                self._device_time(),
+                dict(self.access.counters.__dict__),
+            )
+
+    def measured_joints(self) -> np.ndarray:
+        with self._lock:
+            return m.from_urad(m.to_urad(self._positions()))
+
+    def events(self) -> list[BridgeEvent]:
+        with self._lock:
+            out, self._events = self._events, []
+            return out
+
+    def _abort(self) -> None:
+        q = self._positions()
+        self._goal_urad = m.to_urad(q).astype(np.int64)
+        if self._pending is not None:
+            self._finish(m.DoneResult.ABORTED, q)
+
+    def stop(self) -> None:
+        """Hold the present pose: every goal becomes where its joint is now."""
+        with self._lock:
+            q = self._positions()
+            if self._faults & int(m.Fault.ESTOP) == 0:
+                self._hold_here(q)
+            self._abort()
+
+    def estop(self) -> None:
+        """Torque off on the whole bus (broadcast), checked servo by servo."""
+        with self._lock:
+            addr = self._addr("torque_enable")
+            for _ in range(self.access.retries + 1):
+                self.access.broadcast_write(addr, b"\x00")
+                if not any(self._read_each("torque_enable").values()):
+                    break
+            else:
+                raise ServoFault("torque stayed on after every broadcast: use the power switch")
+            self._faults |= int(m.Fault.ESTOP)
+            self._abort()
+            self.log.append({"t": time.time(), "event": "estop"})
+
+    def clear_estop(self) -> None:
+        with self._lock:
+            if self._faults & int(m.Fault.ESTOP):
+                self._hold_here(self._positions())  # torque on moves nothing
+                self._set_torque(True)
+            self._faults &= ~int(m.Fault.ESTOP)
+
+    def clear_fault(self) -> None:
+        """Reboot servos that shut down (Protocol 2.0), then hold and enable torque again."""
+        with self._lock:
+            if self.protocol == 2:
+                for j in self.joints:
+                    try:
+                        self._read_reg(j.servo_id, "hardware_error_status")
+                    except ServoFault:
+                        self.access.reboot(j.servo_id)
+            self._hold_here(self._positions())
+            self._set_torque(True)
+            self._faults &= ~int(m.Fault.WATCHDOG | m.Fault.SERVO)
