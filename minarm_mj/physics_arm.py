@@ -14,8 +14,21 @@ import numpy as np
 
 from hw_bridge.bridge import ArmConfig, arm_config_from_kinematics
 from hw_bridge.emulator.arm import SETTLE_TIMEOUT, ServoArm
-from minarm_mj.scene import CELL_THICKNESS, Scene
+from ik.kinematics import Kinematics
+from minarm_mj.assets import ARM_XML
+from minarm_mj.scene import CELL_THICKNESS, TIP_GEOM, Scene
 from minarm_mj.simulator import DEFAULT_CONTROL_HZ, Simulator
+
+
+def model_arm_config() -> ArmConfig:
+    """The arm from the MJCF alone (no board): joints via ik.kinematics, the touch radius
+    from the tip geom; what calibration and the emulator CLI need without a scene."""
+    model = mujoco.MjModel.from_xml_path(str(ARM_XML))
+    tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TIP_GEOM)
+    radius = float(model.geom_size[tip][0]) if tip >= 0 else 1e-3
+    return arm_config_from_kinematics(
+        Kinematics.from_model(model), board_z=CELL_THICKNESS, touch_tolerance=radius
+    )
 
 
 def scene_arm_config(scene: Scene) -> ArmConfig:

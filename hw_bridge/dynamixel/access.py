@@ -6,9 +6,13 @@ port is opened exclusively (a second program on the bus corrupts both) with the 
 named as SerialBridge names them (dialout group, busy, missing), and a read that finds no
 byte waits on the descriptor for up to half a millisecond instead of spinning (the SDK polls
 with timeout 0, which holds a CPU core and, in one process, starves an emulator thread).
-Sync reads are the SDK's own `syncReadTx` and `readRx`, called per servo so that the status
-packet's ERROR byte (the alert bit of a hardware error) is not thrown away as
-GroupSyncRead does.
+Requests go out through the SDK (`readTx`, `writeTxOnly`, `syncReadTx`, GroupSyncWrite);
+status packets come in through the SDK's `rxPacket`, and are taken only from the servo
+asked and only with the length the request implies. The SDK's readRx/readTxRx check the id
+alone and slice the data out of whatever packet came: a status delayed from an earlier
+request (a servo that answers late, after the host timed out and asked again) then passes
+for the answer, its CRC bytes read as data. Reading the status per servo also keeps the
+ERROR byte (the alert bit of a hardware error), which GroupSyncRead throws away.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import select
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import serial
 from dynamixel_sdk import (
@@ -88,6 +92,7 @@ class BusCounters:
     retries: int = 0
     lost_status: int = 0
     damaged_status: int = 0
+    stale_status: int = 0
     reopens: int = 0
     tx_bytes: int = 0  # instruction packets' bytes (stuffing aside)
     rx_bytes: int = 0  # status packets' bytes expected
@@ -104,14 +109,18 @@ class BusAccess:
         labels: dict[int, str],
         *,
         retries: int = 4,
+        recoveries: int = 3,
         reconnect_timeout: float = 2.0,
+        log: list[dict[str, Any]] | None = None,
     ) -> None:
         self.path = port
         self.baud = baud
         self.protocol = protocol
         self.labels = labels
         self.retries = retries
+        self.recoveries = recoveries
         self.reconnect_timeout = reconnect_timeout
+        self.log = [] if log is None else log  # recoveries, for the replay log
         self.ph = PacketHandler(float(protocol))
         self.counters = BusCounters()
         self._port: _Port | None = None
@@ -193,6 +202,20 @@ class BusAccess:
             raise BusError(f"{self.label(servo_id)}: {what}: {error_names(ERR1_NAMES, error)}")
         return False
 
+    def _recovering(self, call: Callable[[], T]) -> T:
+        """A call whose retries all failed is made again on a reopened port, a few times:
+        longer outages (a hung adapter, a burst of noise) than one call's retries cover."""
+        for attempt in range(self.recoveries):
+            try:
+                return call()
+            except ServoNotAnswering as exc:
+                self.log.append(
+                    {"t": time.time(), "event": "recover", "cause": type(exc).__name__,
+                     "detail": str(exc), "attempt": attempt}
+                )  # fmt: skip
+                self._reopen(exc)
+        return call()
+
     def _hardware_error(self, servo_id: int) -> None:
         reg = X_TABLE["hardware_error_status"]
         value, result, _ = self._sdk(lambda: self.ph.read1ByteTxRx(self.port, servo_id, reg.addr))
@@ -232,12 +255,17 @@ class BusAccess:
         return None
 
     def read(self, servo_id: int, addr: int, length: int) -> bytes:
+        return self._recovering(lambda: self._read(servo_id, addr, length))
+
+    def _read(self, servo_id: int, addr: int, length: int) -> bytes:
         self.counters.tx_bytes += 14 if self.protocol == 2 else 8
         self.counters.rx_bytes += self._status_bytes + length
 
         def attempt() -> tuple[bytes, int, int]:
-            data, result, error = self.ph.readTxRx(self.port, servo_id, addr, length)
-            return bytes(data), result, error
+            result = self.ph.readTx(self.port, servo_id, addr, length)
+            if result != COMM_SUCCESS:
+                return b"", result, 0
+            return self._status(servo_id, length)
 
         return self._retry(servo_id, f"read {length} bytes at {addr}", attempt)
 
@@ -245,11 +273,18 @@ class BusAccess:
         return int.from_bytes(self.read(servo_id, addr, length), "little", signed=signed)
 
     def write(self, servo_id: int, addr: int, data: bytes) -> None:
+        self._recovering(lambda: self._write(servo_id, addr, data))
+
+    def _write(self, servo_id: int, addr: int, data: bytes) -> None:
         self.counters.tx_bytes += (12 if self.protocol == 2 else 7) + len(data)
         self.counters.rx_bytes += self._status_bytes
 
         def attempt() -> tuple[None, int, int]:
-            result, error = self.ph.writeTxRx(self.port, servo_id, addr, len(data), list(data))
+            result = self.ph.writeTxOnly(self.port, servo_id, addr, len(data), list(data))
+            if result != COMM_SUCCESS:
+                return None, result, 0
+            self.port.setPacketTimeout(self._status_bytes)
+            _, result, error = self._status(servo_id, 0)
             return None, result, error
 
         self._retry(servo_id, f"write {len(data)} bytes at {addr}", attempt)
@@ -276,6 +311,9 @@ class BusAccess:
         A servo whose status is lost or damaged makes the whole read go again."""
         if self.protocol == 1:
             return {i: self.read(i, addr, length) for i in ids}
+        return self._recovering(lambda: self._sync_read(ids, addr, length))
+
+    def _sync_read(self, ids: Sequence[int], addr: int, length: int) -> dict[int, bytes]:
         self.counters.tx_bytes += 14 + len(ids)
         self.counters.rx_bytes += len(ids) * (self._status_bytes + length)
         failed = ids[0]
@@ -300,8 +338,8 @@ class BusAccess:
             return ids[0]
         out: dict[int, bytes] = {}
         for servo_id in ids:
-            data, result, error = self.ph.readRx(port, servo_id, length)
-            if result != COMM_SUCCESS or len(data) != length:
+            data, result, error = self._status(servo_id, length)
+            if result != COMM_SUCCESS:
                 self.counters.lost_status += 1
                 return servo_id
             if self._check(servo_id, error, f"sync read at {addr}"):
@@ -309,6 +347,24 @@ class BusAccess:
                 return servo_id
             out[servo_id] = bytes(data)
         return out
+
+    def _status(self, servo_id: int, length: int) -> tuple[bytes, int, int]:
+        """The status packet of `servo_id` carrying `length` data bytes (others skipped):
+        (data, result, error), within the timeout the request set on the port."""
+        port = self.port
+        # Protocol 2.0: LEN = INST + ERR + data + CRC; 1.0: LEN = ERR + data + CHK
+        expected = length + (4 if self.protocol == 2 else 2)
+        at_len, at_err = (5, 8) if self.protocol == 2 else (3, 4)
+        while True:
+            packet, result = (
+                self.ph.rxPacket(port, False) if self.protocol == 2 else self.ph.rxPacket(port)
+            )
+            if result != COMM_SUCCESS:
+                return b"", result, 0
+            size = packet[at_len] | (packet[at_len + 1] << 8 if self.protocol == 2 else 0)
+            if packet[at_err - 4 if self.protocol == 2 else 2] == servo_id and size == expected:
+                return bytes(packet[at_err + 1 : at_err + 1 + length]), result, packet[at_err]
+            self.counters.stale_status += 1  # another servo's, or a late answer: not ours
 
     def reboot(self, servo_id: int) -> None:
         def attempt() -> tuple[None, int, int]:

@@ -106,6 +106,7 @@ class DynamixelBridge:
         self.table = X_TABLE if self.protocol == 2 else RX_TABLE
         self.joints = bus.joints
         self.ids = [j.servo_id for j in bus.joints]
+        self.log: list[dict[str, Any]] = []  # link events for the replay log
         self.access = BusAccess(
             self.port,
             self.baud,
@@ -113,6 +114,7 @@ class DynamixelBridge:
             {j.servo_id: j.label for j in bus.joints},
             retries=retries,
             reconnect_timeout=reconnect_timeout,
+            log=self.log,
         )
         self.resolution = max(j.model.resolution for j in bus.joints)
         self._rng = random.Random(seed)
@@ -121,12 +123,12 @@ class DynamixelBridge:
         self._info: DeviceInfo | None = None
         self._t0 = time.monotonic()
         self._reset_state(np.asarray(config.home, dtype=float))
-        self.log: list[dict[str, Any]] = []  # link events for the replay log
 
     def _reset_state(self, q: np.ndarray) -> None:
         self._goal_urad = m.to_urad(q)
         self._ticks = self._to_ticks(q)
         self._pending: _Move | None = None
+        self._quiet = 0  # consecutive polls in which no servo moved
         self._last_target = self._done_target = 0
         self._done_result = m.DoneResult.REACHED
         self._done: OrderedDict[int, MoveDone] = OrderedDict()
@@ -148,18 +150,27 @@ class DynamixelBridge:
         data = self.access.group_read(self.ids, reg.addr, reg.size)
         return {i: int.from_bytes(d, "little", signed=signed) for i, d in data.items()}
 
-    def _positions(self) -> np.ndarray:
-        """Present positions as joint angles, read until two reads agree (a status packet
-        delayed from an earlier read can slip into one read, never into two alike)."""
+    def _positions(self, settled: bool = False) -> np.ndarray | None:
+        """Present positions as joint angles. `settled`: read until two reads agree (a
+        status delayed from an earlier read can slip into one read, not into two alike),
+        None if they never do (the arm still moves)."""
         signed = self.protocol == 2
         last = self._read_each("present_position", signed)
-        for _ in range(3):
+        agreed = not settled
+        for _ in range(3 if settled else 0):
             again = self._read_each("present_position", signed)
-            if again == last:
+            agreed, last = again == last, again
+            if agreed:
                 break
-            last = again
+        if not agreed:
+            return None
         q = np.array([j.angle(last[j.servo_id]) for j in self.joints])
         self._q = q
+        return q
+
+    def _pose(self) -> np.ndarray:
+        q = self._positions()
+        assert q is not None
         return q
 
     # ---- connection ----------------------------------------------------------------------------
@@ -200,7 +211,7 @@ class DynamixelBridge:
             try:
                 self._open_and_find()
                 self._check_hardware()
-                q = self._positions()
+                q = self._pose()
             finally:
                 self.access.close()
         return {
@@ -222,7 +233,7 @@ class DynamixelBridge:
                 self._check_hardware()
                 self._limits = self._servo_limits()
                 self._configure()
-                q = self._positions()
+                q = self._pose()
                 self._reset_state(q)
                 self._hold_here(q)
                 self._set_torque(True)
@@ -292,21 +303,18 @@ class DynamixelBridge:
     def _configure(self) -> None:
         """Write only the EEPROM values that differ (a servo's torque goes off for it)."""
         names = list(self._wanted_eeprom(self.joints[0]))
+        have = self._read_registers(names)
         for j in self.joints:
             wanted = self._wanted_eeprom(j)
-            have = {n: self._read_reg(j.servo_id, n) for n in names}
-            wrong = [n for n in names if have[n] != wanted[n]]
+            wrong = [n for n in names if have[j.servo_id][n] != wanted[n]]
             if not wrong:
                 continue
             if self.protocol == 2:
                 self.access.write(j.servo_id, self._addr("torque_enable"), b"\x00")
             for name in wrong:
                 reg = self.table[name]
-                self.access.write(
-                    j.servo_id,
-                    reg.addr,
-                    wanted[name].to_bytes(reg.size, "little", signed=reg.signed),
-                )
+                value = wanted[name].to_bytes(reg.size, "little", signed=reg.signed)
+                self.access.write(j.servo_id, reg.addr, value)
             back = {n: self._read_reg(j.servo_id, n) for n in wrong}
             bad = [n for n in wrong if back[n] != wanted[n]]
             if bad:
@@ -314,6 +322,22 @@ class DynamixelBridge:
                     f"{j.label}: {', '.join(bad)} read back {[back[n] for n in bad]}, wrote "
                     f"{[wanted[n] for n in bad]}: the servo keeps other settings"
                 )
+
+    def _read_registers(self, names: list[str]) -> dict[int, dict[str, int]]:
+        """Several registers of every servo in one read of the span that holds them."""
+        regs = [self.table[n] for n in names]
+        first = min(r.addr for r in regs)
+        length = max(r.addr + r.size for r in regs) - first
+        data = self.access.group_read(self.ids, first, length)
+        return {
+            i: {
+                r.name: int.from_bytes(
+                    d[r.addr - first : r.addr - first + r.size], "little", signed=r.signed
+                )
+                for r in regs
+            }
+            for i, d in data.items()
+        }
 
     def _read_reg(self, servo_id: int, name: str) -> int:
         reg = self.table[name]
@@ -405,6 +429,7 @@ class DynamixelBridge:
             self._write_goals(ticks, plan.duration_ms)
             self._ticks = ticks
             self._pending = _Move(target_id, ticks, plan.q_urad, plan.duration_ms, time.monotonic())
+            self._quiet = 0
             self._goal_urad = plan.q_urad.astype(np.int64)
             self._last_target = target_id
             executed = np.array([j.angle(ticks[j.servo_id]) for j in self.joints])
@@ -432,6 +457,13 @@ class DynamixelBridge:
             loads = [int.from_bytes(d[4:6], "little") & 1023 for d in data.values()]
         late = elapsed > p.duration_ms / 1e3 + SETTLE_S + DEADLINE_MARGIN_S
         if moving and not late:
+            self._quiet = 0
+            return False
+        self._quiet += 1
+        if not moving and self._quiet < 2:
+            return False  # stopped: believed once a second look agrees
+        q = self._positions(settled=True)
+        if q is None:
             return False
         if moving:
             result = m.DoneResult.TIMEOUT
@@ -445,7 +477,7 @@ class DynamixelBridge:
         else:
             held = max(loads) > STALL_LOAD * 1023
             result = m.DoneResult.STALL if held else m.DoneResult.REACHED
-        self._finish(result, self._positions())
+        self._finish(result, q)
         return True
 
     def _finish(self, result: m.DoneResult, q: np.ndarray) -> None:
@@ -501,7 +533,7 @@ class DynamixelBridge:
         with self._lock:
             if self._pending is not None:
                 self._poll_done()
-            q = self._positions()
+            q = self._pose()
             if self._pending is None and self._done_result == m.DoneResult.REACHED:
                 self._sense_touch(q)
             idle = m.State.HOLD if self._faults else m.State.IDLE
@@ -520,7 +552,7 @@ class DynamixelBridge:
 
     def measured_joints(self) -> np.ndarray:
         with self._lock:
-            return m.from_urad(m.to_urad(self._positions()))
+            return m.from_urad(m.to_urad(self._pose()))
 
     def events(self) -> list[BridgeEvent]:
         with self._lock:
@@ -528,7 +560,7 @@ class DynamixelBridge:
             return out
 
     def _abort(self) -> None:
-        q = self._positions()
+        q = self._pose()
         self._goal_urad = m.to_urad(q).astype(np.int64)
         if self._pending is not None:
             self._finish(m.DoneResult.ABORTED, q)
@@ -536,7 +568,7 @@ class DynamixelBridge:
     def stop(self) -> None:
         """Hold the present pose: every goal becomes where its joint is now."""
         with self._lock:
-            q = self._positions()
+            q = self._pose()
             if self._faults & int(m.Fault.ESTOP) == 0:
                 self._hold_here(q)
             self._abort()
@@ -558,7 +590,7 @@ class DynamixelBridge:
     def clear_estop(self) -> None:
         with self._lock:
             if self._faults & int(m.Fault.ESTOP):
-                self._hold_here(self._positions())  # torque on moves nothing
+                self._hold_here(self._pose())  # torque on moves nothing
                 self._set_torque(True)
             self._faults &= ~int(m.Fault.ESTOP)
 
@@ -571,6 +603,6 @@ class DynamixelBridge:
                         self._read_reg(j.servo_id, "hardware_error_status")
                     except ServoFault:
                         self.access.reboot(j.servo_id)
-            self._hold_here(self._positions())
+            self._hold_here(self._pose())
             self._set_torque(True)
             self._faults &= ~int(m.Fault.WATCHDOG | m.Fault.SERVO)

@@ -285,10 +285,13 @@ class PtyDevice:
         if self._thread is None or self._thread is threading.current_thread():
             with self.lock:
                 return fn()
-        done: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        done: queue.SimpleQueue[tuple[bool, Any]] = queue.SimpleQueue()
         self._calls.put((fn, done))
         self._wake()
-        return done.get(timeout=5)
+        ok, value = done.get(timeout=5)
+        if not ok:
+            raise value
+        return value
 
     def _run_calls(self) -> None:
         while not self._calls.empty():
@@ -296,7 +299,10 @@ class PtyDevice:
                 fn, done = self._calls.get_nowait()
             except queue.Empty:
                 return
-            done.put(fn())
+            try:
+                done.put((True, fn()))
+            except Exception as exc:  # the caller's error, raised in the caller's thread
+                done.put((False, exc))
 
     # ---- the pty ------------------------------------------------------------------------------
 

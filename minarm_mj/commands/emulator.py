@@ -16,20 +16,18 @@ import json
 import math
 import signal
 import sys
+import threading
 from types import FrameType
 
-import mujoco
-
-from hw_bridge.bridge import ArmConfig, arm_config_from_kinematics
 from hw_bridge.emulator.board import BoardEmulator
 from hw_bridge.emulator.bus import PROTOCOLS, BusEmulator
 from hw_bridge.faults import BOARD, BUS, FaultPlan
-from ik.kinematics import Kinematics
-from minarm_mj.assets import ARM_XML
 from minarm_mj.board_options import add_board_arguments, layout_from_args
 from minarm_mj.cli import UsageError
-from minarm_mj.physics_arm import PhysicsArm
-from minarm_mj.scene import CELL_THICKNESS, TIP_GEOM, build_scene
+from minarm_mj.physics_arm import PhysicsArm, model_arm_config
+from minarm_mj.scene import build_scene
+
+__all__ = ["model_arm_config"]  # tests and scripts take the model's arm from here too
 
 NAME = "emulator"
 HELP = "Run the board or a Dynamixel servo bus on a pty (prints the port; stop with Ctrl-C)."
@@ -76,14 +74,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_board_arguments(parser)
 
 
-def model_arm_config() -> ArmConfig:
-    """Everything from the MJCF: joints via ik.kinematics, touch radius from the tip geom."""
-    model = mujoco.MjModel.from_xml_path(str(ARM_XML))
-    tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TIP_GEOM)
-    radius = float(model.geom_size[tip][0]) if tip >= 0 else 1e-3
-    return arm_config_from_kinematics(
-        Kinematics.from_model(model), board_z=CELL_THICKNESS, touch_tolerance=radius
-    )
+def _hands(emu: BusEmulator) -> None:
+    """The person at the emulated arm, for `minarm calibrate`: lines on stdin, "home" (the
+    arm to the model's home pose) or "jog JOINT [DEGREES]" (default 10), torque off."""
+    names = emu.config.joint_names
+    for line in sys.stdin:
+        words = line.split()
+        try:
+            if words == ["home"]:
+                emu.place_by_hand(emu.config.home)
+            elif len(words) in (2, 3) and words[0] == "jog" and words[1] in names:
+                q = emu.arm.measured()
+                q[names.index(words[1])] += math.radians(float(words[2]) if words[2:] else 10.0)
+                emu.place_by_hand(q)
+            elif words:
+                print(f"hands: 'home' or 'jog JOINT [DEG]' ({', '.join(names)})", file=sys.stderr)
+                continue
+            print(f"hands: {' '.join(words)}: done", file=sys.stderr)
+        except ValueError as exc:
+            print(f"hands: {exc}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,6 +123,9 @@ def run(args: argparse.Namespace) -> int:
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         emu.request_stop()
+
+    if not board:
+        threading.Thread(target=_hands, args=(emu,), name="hands", daemon=True).start()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)

@@ -4,6 +4,8 @@ does), an emulator on a real pty and a SerialBridge connected to it; and the mod
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -12,9 +14,15 @@ import numpy as np
 import pytest
 
 from hw_bridge.bridge import ArmConfig, Bridge, BridgeEvent
+from hw_bridge.dynamixel.bridge import DynamixelBridge
+from hw_bridge.dynamixel.bus_file import BusFile, JointServo
 from hw_bridge.emulator.board import BoardEmulator, Executed
+from hw_bridge.emulator.bus import BusEmulator
+from hw_bridge.replay import ReplayLog, ReplayTask, replay
 from hw_bridge.serial_bridge import SerialBridge
-from minarm_mj.physics_arm import PhysicsArm
+from minarm_mj.cli import main
+from minarm_mj.commands.replay import connect, load_source, make_task, open_bridge
+from minarm_mj.physics_arm import PhysicsArm, scene_arm_config
 from minarm_mj.scene import Scene, build_scene
 
 N = 7
@@ -122,3 +130,87 @@ def collect_events(bridge: Bridge, count: int, timeout: float = 2.0) -> list[Bri
         events += bridge.events()
         time.sleep(0.01)
     return events
+
+
+def true_bus(emu: BusEmulator, port: str | None = None) -> BusFile:
+    """The bus file a perfect calibration writes: the emulator's own mounting."""
+    joints = tuple(
+        JointServo(name, s.id, s.model, s.direction, s.zero)
+        for name, s in zip(emu.config.joint_names, emu.servos, strict=True)
+    )
+    return BusFile(port or emu.port, emu.baud, emu.bus.protocol, joints)
+
+
+@pytest.fixture
+def make_bus(tmp_path: Path) -> Iterator[Callable[..., BusEmulator]]:
+    """A Dynamixel bus emulator ("dynamixel" or "dynamixel-1") over the simulator's arm."""
+    started: list[BusEmulator] = []
+
+    def factory(protocol: str = "dynamixel", **kwargs: object) -> BusEmulator:
+        kwargs.setdefault("link", str(tmp_path / f"ttyBUS{len(started)}"))
+        emu = BusEmulator(kwargs.pop("arm", None) or physics_arm(), protocol, **kwargs)  # type: ignore[arg-type]
+        started.append(emu.start())
+        return emu
+
+    yield factory
+    for emu in started:
+        emu.stop()
+
+
+@pytest.fixture
+def make_dxl(scene: Scene) -> Iterator[Callable[..., DynamixelBridge]]:
+    """A connected DynamixelBridge on an emulator's bus, calibrated by the emulator's truth."""
+    opened: list[DynamixelBridge] = []
+
+    def factory(emu: BusEmulator, **kwargs: object) -> DynamixelBridge:
+        bridge = DynamixelBridge(true_bus(emu), scene_arm_config(scene), seed=1, **kwargs)  # type: ignore[arg-type]
+        bridge.connect()
+        opened.append(bridge)
+        return bridge
+
+    yield factory
+    for bridge in opened:
+        bridge.close()
+
+
+MOVE_TIME = 0.3  # s per cell move in replay tests (the legs: 60, 180, 60 ms)
+
+
+def cli(*argv: str) -> tuple[int, str]:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(list(argv))
+    return code, out.getvalue()
+
+
+@pytest.fixture(scope="session")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny trained run (4x2 board, factored learner) to replay."""
+    folder = tmp_path_factory.mktemp("run") / "tiny"
+    code, _ = cli(
+        "train", "--backend", "logic", "--agent", "factored", "--actions", "30",
+        "--out", str(folder), "--no-plots", "--json",
+    )  # fmt: skip
+    assert code == 0
+    return folder
+
+
+@pytest.fixture
+def task(run_dir: Path, scene: Scene) -> ReplayTask:
+    source = load_source(run_dir)
+    return make_task(
+        scene, source.board, source.start, source.cells, source.v_b, MOVE_TIME, source.header
+    )
+
+
+def replay_to(
+    port: str, scene: Scene, task: ReplayTask, log: Path, bus: BusFile | None = None
+) -> None:
+    """One replay through the CLI's own bridge choice and connect checks, logged to `log`."""
+    bridge = open_bridge(port, None, scene, bus=bus)
+    info = connect(bridge, task)
+    try:
+        with ReplayLog(log) as writer:
+            replay(bridge, info, task, writer)
+    finally:
+        bridge.close()

@@ -1,7 +1,9 @@
 """The Bridge contract, asserted only through the Bridge interface, against every
-implementation: SerialBridge + emulator over a real pty (7-joint test arm) and SimBridge over
-the MuJoCo scene (the model arm). A rig supplies each arm's safe poses; the assertions are
-the same. Link-only behaviour (watchdog, heartbeat, emulated lag and noise) is at the end."""
+implementation: SerialBridge + board emulator over a real pty (7-joint test arm), SimBridge
+over the MuJoCo scene (the model arm), and DynamixelBridge + bus emulator over a real pty
+(the model arm on seven X-series or RX-series servos). A rig supplies each arm's safe poses
+and how exact its readings are; the assertions are the same. Link-only behaviour
+(watchdog, heartbeat, emulated lag and noise) is at the end."""
 
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ class Rig:
     down: np.ndarray  # the tip on the board
     limit_joint: int  # pushing it past its upper limit from poses[0] keeps the tip clear
     atol: float  # how close REACHED brings the measured joints
+    quantum: float = 1e-6  # the device's angle quantum (a servo bus: one encoder tick)
 
     def duration(self, q0: np.ndarray, q1: np.ndarray) -> float:
         """Twice the velocity-limited time, at least 50 ms, whole ms: never stretched."""
@@ -75,8 +78,24 @@ def sim_rig(scene) -> RigFactory:
     return factory
 
 
-@pytest.fixture(params=["serial", "sim"])
+@pytest.fixture
+def bus_rig(sim_rig, make_bus, make_dxl) -> Callable[[str], Rig]:
+    def factory(protocol: str) -> Rig:
+        bridge = make_dxl(make_bus(protocol))
+        rig = sim_rig()
+        rig.bridge.close()
+        quantum = bridge.resolution
+        rig.bridge, rig.quantum, rig.atol = bridge, quantum, 500e-6 + quantum / 2
+        return rig
+
+    return factory
+
+
+@pytest.fixture(params=["serial", "sim", "dynamixel", "dynamixel-1"])
 def open_rig(request: pytest.FixtureRequest) -> RigFactory:
+    if request.param.startswith("dynamixel"):
+        bus = request.getfixturevalue("bus_rig")
+        return lambda: bus(request.param)
     return request.getfixturevalue(f"{request.param}_rig")
 
 
@@ -87,7 +106,7 @@ def test_connect_reports_device_and_model_limits(open_rig: RigFactory) -> None:
     assert bridge.config.limits_hash == rig.config.limits_hash
     st = bridge.status()
     assert st.faults == Fault.NONE and st.last_target == 0
-    assert np.allclose(bridge.measured_joints(), rig.config.home, atol=1e-6)
+    assert np.allclose(bridge.measured_joints(), rig.config.home, atol=rig.quantum)
 
 
 def test_move_reaches_absolute_target(open_rig: RigFactory) -> None:
@@ -116,13 +135,15 @@ def test_out_of_limit_rejected_or_clamped(open_rig: RigFactory) -> None:
     assert ack.status == AckStatus.REJECTED_LIMIT and not ack.accepted
     assert bridge.status().last_target == 0
     ack = bridge.move(2, q, duration, clamp=True)
-    assert ack.status == AckStatus.CLAMPED and ack.clamped and ack.q_exec[j] == upper[j]
+    assert ack.status == AckStatus.CLAMPED and ack.clamped
+    assert abs(ack.q_exec[j] - upper[j]) <= rig.quantum  # a servo: the last tick inside
     assert bridge.wait_done(2).result == DoneResult.REACHED
 
 
 def test_too_fast_is_stretched_and_reported(open_rig: RigFactory) -> None:
     rig = open_rig()
-    needed = 1.875 * np.max(np.abs(rig.far - rig.config.home) / rig.config.velocity_limit)
+    start = rig.bridge.measured_joints()  # home, as exactly as the device reads it
+    needed = 1.875 * np.max(np.abs(rig.far - start) / rig.config.velocity_limit)
     ack = rig.bridge.move(1, rig.far, 0.005)
     assert ack.status == AckStatus.STRETCHED and ack.stretched
     assert ack.duration == math.ceil(needed * 1e3) / 1e3  # rounded up to whole ms

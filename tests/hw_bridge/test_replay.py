@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import re
 import subprocess
@@ -26,54 +24,17 @@ from hw_bridge.replay import (
     ReplayTask,
     plan_moves,
     read_log,
-    replay,
 )
 from ik.trajectory import CELL_MOVE_PHASES as PHASES
 from learning.board import Board
 from minarm_mj.cli import main
 from minarm_mj.commands.emulator import model_arm_config
-from minarm_mj.commands.replay import connect, load_source, make_task, open_bridge
+from minarm_mj.commands.replay import make_task
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import Simulator
-from tests.hw_bridge.conftest import assert_exactly_once, physics_arm
-
-MOVE_TIME = 0.3
-
-
-def _cli(*argv: str) -> tuple[int, str]:
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        code = main(list(argv))
-    return code, out.getvalue()
-
-
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("run") / "tiny"
-    code, _ = _cli(
-        "train", "--backend", "logic", "--agent", "factored", "--actions", "30",
-        "--out", str(folder), "--no-plots", "--json",
-    )  # fmt: skip
-    assert code == 0
-    return folder
-
-
-@pytest.fixture
-def task(run_dir: Path, scene: Scene) -> ReplayTask:
-    source = load_source(run_dir)
-    return make_task(
-        scene, source.board, source.start, source.cells, source.v_b, MOVE_TIME, source.header
-    )
-
-
-def _replay(port: str, scene: Scene, task: ReplayTask, log: Path) -> None:
-    bridge = open_bridge(port, 1_000_000, scene)
-    info = connect(bridge, task)
-    try:
-        with ReplayLog(log) as writer:
-            replay(bridge, info, task, writer)
-    finally:
-        bridge.close()
+from tests.hw_bridge.conftest import MOVE_TIME, assert_exactly_once, physics_arm
+from tests.hw_bridge.conftest import cli as _cli
+from tests.hw_bridge.conftest import replay_to as _replay
 
 
 def assert_log_executed_once(record: list, log: LogContents) -> int:
