@@ -24,16 +24,16 @@ from typing import Any
 import numpy as np
 
 from hw_bridge import messages as m
-from hw_bridge.emulator import Executed
+from hw_bridge.emulator.board import Executed
 from hw_bridge.framing import FrameDecoder
 from hw_bridge.serial_bridge import SerialBridge
 
 
 def _serve(link: str, kwargs: dict[str, Any], ready: Any, stop: Any, out: Any) -> None:
-    from hw_bridge.emulator import DeviceEmulator
-    from minarm_mj.commands.emulator import model_arm_config
+    from hw_bridge.emulator.board import BoardEmulator
+    from minarm_mj.physics_arm import model_arm_config
 
-    emu = DeviceEmulator(model_arm_config(), link, **kwargs).start()
+    emu = BoardEmulator(model_arm_config(), link, **kwargs).start()  # the link test arm
     ready.set()
     stop.wait()
     out.put({"record": [e.__dict__ for e in emu.record], "by_fault": emu.counters.by_fault})
@@ -64,7 +64,7 @@ class EmulatorProcess:
 
 
 def _config():
-    from minarm_mj.commands.emulator import model_arm_config
+    from minarm_mj.physics_arm import model_arm_config
 
     return model_arm_config()
 

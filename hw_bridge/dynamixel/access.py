@@ -13,6 +13,11 @@ alone and slice the data out of whatever packet came: a status delayed from an e
 request (a servo that answers late, after the host timed out and asked again) then passes
 for the answer, its CRC bytes read as data. Reading the status per servo also keeps the
 ERROR byte (the alert bit of a hardware error), which GroupSyncRead throws away.
+
+A late answer to the very same request cannot be told apart by its bytes (the protocol
+has no sequence number), so after every failed attempt the reads change shape: they ask
+for up to SHAPES - 1 bytes more than needed, and a status of the length asked for is the
+answer to this request and no earlier one still on its way.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from hw_bridge.dynamixel.tables import (
     ERR2_CRC,
     ERR2_NAMES,
     HW_NAMES,
+    RX_TABLE,
     X_TABLE,
     error_names,
 )
@@ -55,6 +61,7 @@ from hw_bridge.transport import _open_error
 
 T = TypeVar("T")
 WAIT_S = 0.0005  # a read with nothing there waits this long for the first byte
+SHAPES = 8  # read lengths in turn after failures (a late answer is then of another length)
 
 
 class _Port(PortHandler):
@@ -125,6 +132,8 @@ class BusAccess:
         self.counters = BusCounters()
         self._port: _Port | None = None
         self._status_bytes = 11 if protocol == 2 else 6  # a status packet without data
+        self._table_size = (X_TABLE if protocol == 2 else RX_TABLE).size
+        self._shape = 0  # advanced by every failed attempt
 
     def label(self, servo_id: int) -> str:
         return self.labels.get(servo_id, f"servo {servo_id}")
@@ -226,6 +235,10 @@ class BusAccess:
             "clear_fault) or power-cycle it"
         )
 
+    def _extra(self, addr: int, length: int) -> int:
+        """Bytes to read beyond `length` now (the request's shape, see the module doc)."""
+        return min(self._shape, max(0, self._table_size - addr - length))
+
     def _retry(self, servo_id: int, what: str, attempt: Callable[[], tuple[T, int, int]]) -> T:
         for n in range(self.retries + 1):
             self.counters.transactions += 1
@@ -234,6 +247,7 @@ class BusAccess:
             value, result, error = self._sdk(attempt)
             if result == COMM_SUCCESS and not self._check(servo_id, error, what):
                 return value
+            self._shape = (self._shape + 1) % SHAPES
             if result != COMM_SUCCESS:
                 self.counters.lost_status += 1
         raise ServoNotAnswering(
@@ -262,10 +276,12 @@ class BusAccess:
         self.counters.rx_bytes += self._status_bytes + length
 
         def attempt() -> tuple[bytes, int, int]:
-            result = self.ph.readTx(self.port, servo_id, addr, length)
+            asked = length + self._extra(addr, length)
+            result = self.ph.readTx(self.port, servo_id, addr, asked)
             if result != COMM_SUCCESS:
                 return b"", result, 0
-            return self._status(servo_id, length)
+            data, result, error = self._status(servo_id, asked)
+            return data[:length], result, error
 
         return self._retry(servo_id, f"read {length} bytes at {addr}", attempt)
 
@@ -325,6 +341,7 @@ class BusAccess:
             if isinstance(out, dict):
                 return out
             failed = out
+            self._shape = (self._shape + 1) % SHAPES
         raise ServoNotAnswering(
             f"{self.label(failed)} stopped answering (sync read of {length} bytes at {addr}: "
             f"no valid status packet after {self.retries + 1} tries at {self.baud} baud)"
@@ -333,19 +350,20 @@ class BusAccess:
     def _sync_read_once(self, ids: Sequence[int], addr: int, length: int) -> dict[int, bytes] | int:
         """The data by servo, or the first servo whose status did not come."""
         port = self.port
-        result = self.ph.syncReadTx(port, addr, length, list(ids), len(ids), False)
+        asked = length + self._extra(addr, length)
+        result = self.ph.syncReadTx(port, addr, asked, list(ids), len(ids), False)
         if result != COMM_SUCCESS:
             return ids[0]
         out: dict[int, bytes] = {}
         for servo_id in ids:
-            data, result, error = self._status(servo_id, length)
+            data, result, error = self._status(servo_id, asked)
             if result != COMM_SUCCESS:
                 self.counters.lost_status += 1
                 return servo_id
             if self._check(servo_id, error, f"sync read at {addr}"):
                 self.counters.damaged_status += 1
                 return servo_id
-            out[servo_id] = bytes(data)
+            out[servo_id] = bytes(data[:length])
         return out
 
     def _status(self, servo_id: int, length: int) -> tuple[bytes, int, int]:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import random
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,7 +64,7 @@ from hw_bridge.errors import (
 
 LIMIT_SLACK_TICKS = 2  # the emulator's rule too (hw_bridge.emulator.bus)
 MAX_PROFILE_MS = 32737  # Profile Velocity's range in time-based mode
-POLL_S = 0.02  # between status polls once a move's profile has ended
+POLL_S = (0.02, 0.1)  # between polls after a profile ends: 1/20 of the move, within these
 SETTLE_S = 0.5  # the protocol's settle time after the profile, before TIMEOUT
 DEADLINE_MARGIN_S = 0.5
 STALL_LOAD = 0.006  # Protocol 1.0: Present Load above this share of the maximum = held
@@ -76,9 +76,15 @@ DONE_KEPT = 64  # completed moves remembered for a late wait_done
 class _Move:
     target_id: int
     ticks: dict[int, int]  # goal by servo id
+    origin: dict[int, int]  # the goals before it (Protocol 1.0 speeds come from the distance)
     q_urad: np.ndarray  # the plan's exact target (the next move plans from it)
     duration_ms: int
     started: float  # monotonic time of the goal write
+    retries: int  # the bus's failed attempts before this move began
+
+
+def _int(data: bytes, signed: bool = False) -> int:
+    return int.from_bytes(data, "little", signed=signed)
 
 
 class DynamixelBridge:
@@ -128,7 +134,7 @@ class DynamixelBridge:
         self._goal_urad = m.to_urad(q)
         self._ticks = self._to_ticks(q)
         self._pending: _Move | None = None
-        self._quiet = 0  # consecutive polls in which no servo moved
+        self._settled: deque[float] = deque(maxlen=8)  # recent moves' time from profile end
         self._last_target = self._done_target = 0
         self._done_result = m.DoneResult.REACHED
         self._done: OrderedDict[int, MoveDone] = OrderedDict()
@@ -150,27 +156,11 @@ class DynamixelBridge:
         data = self.access.group_read(self.ids, reg.addr, reg.size)
         return {i: int.from_bytes(d, "little", signed=signed) for i, d in data.items()}
 
-    def _positions(self, settled: bool = False) -> np.ndarray | None:
-        """Present positions as joint angles. `settled`: read until two reads agree (a
-        status delayed from an earlier read can slip into one read, not into two alike),
-        None if they never do (the arm still moves)."""
-        signed = self.protocol == 2
-        last = self._read_each("present_position", signed)
-        agreed = not settled
-        for _ in range(3 if settled else 0):
-            again = self._read_each("present_position", signed)
-            agreed, last = again == last, again
-            if agreed:
-                break
-        if not agreed:
-            return None
+    def _pose(self) -> np.ndarray:
+        """Present positions as joint angles."""
+        last = self._read_each("present_position", self.protocol == 2)
         q = np.array([j.angle(last[j.servo_id]) for j in self.joints])
         self._q = q
-        return q
-
-    def _pose(self) -> np.ndarray:
-        q = self._positions()
-        assert q is not None
         return q
 
     # ---- connection ----------------------------------------------------------------------------
@@ -355,7 +345,7 @@ class DynamixelBridge:
     def _hold_here(self, q: np.ndarray) -> None:
         """Goal = present pose (before torque goes on, or to stop)."""
         ticks = self._to_ticks(q)
-        self._write_goals(ticks, STOP_MS)
+        self._write_goals(ticks, STOP_MS, self._ticks)
         self._ticks = ticks
 
     def _to_ticks(self, q: np.ndarray) -> dict[int, int]:
@@ -367,7 +357,7 @@ class DynamixelBridge:
         return out
 
     def _goal_records(
-        self, ticks: dict[int, int], duration_ms: int
+        self, ticks: dict[int, int], duration_ms: int, origin: dict[int, int]
     ) -> tuple[int, int, dict[int, bytes]]:
         if self.protocol == 2:
             addr, length = self._span("profile_acceleration", "goal_position")
@@ -383,22 +373,24 @@ class DynamixelBridge:
         for j in self.joints:
             if j.servo_id not in ticks:
                 continue
-            distance = abs(ticks[j.servo_id] - self._ticks[j.servo_id]) / j.model.ticks_per_rad
+            distance = abs(ticks[j.servo_id] - origin[j.servo_id]) / j.model.ticks_per_rad
             speed = distance / (duration_ms / 1e3) / RX_SPEED_UNIT
             units = min(1023, max(1, round(speed)))
             data[j.servo_id] = ticks[j.servo_id].to_bytes(2, "little") + units.to_bytes(2, "little")
         return addr, length, data
 
-    def _write_goals(self, ticks: dict[int, int], duration_ms: int) -> int:
-        """One SYNC_WRITE, then read back; re-send to the servos that did not take it."""
-        addr, length, data = self._goal_records(ticks, duration_ms)
+    def _write_goals(self, ticks: dict[int, int], duration_ms: int, origin: dict[int, int]) -> None:
+        """One SYNC_WRITE (profile and goal in one packet: one CRC, all or nothing), then the
+        goal registers read back; re-sent to the servos that did not take it."""
+        addr, length, data = self._goal_records(ticks, duration_ms, origin)
+        goal = self.table["goal_position"]
         todo = dict(data)
-        for attempt in range(self.access.retries + 1):
+        for _ in range(self.access.retries + 1):
             self.access.sync_write(addr, length, todo)
-            back = self.access.group_read(list(todo), addr, length)
-            todo = {i: d for i, d in todo.items() if back[i] != d}
+            back = self.access.group_read(list(todo), goal.addr, goal.size)
+            todo = {i: d for i, d in todo.items() if _int(back[i]) != ticks[i]}
             if not todo:
-                return attempt
+                return
         names = ", ".join(self.access.label(i) for i in todo)
         raise BusError(f"{names}: the goal did not take after {self.access.retries + 1} writes")
 
@@ -426,10 +418,12 @@ class DynamixelBridge:
             target = m.from_urad(plan.q_urad)
             ticks = self._to_ticks(target)
             before = self.access.counters.retries
-            self._write_goals(ticks, plan.duration_ms)
+            origin = self._ticks
+            self._write_goals(ticks, plan.duration_ms, origin)
             self._ticks = ticks
-            self._pending = _Move(target_id, ticks, plan.q_urad, plan.duration_ms, time.monotonic())
-            self._quiet = 0
+            self._pending = _Move(
+                target_id, ticks, origin, plan.q_urad, plan.duration_ms, time.monotonic(), before
+            )
             self._goal_urad = plan.q_urad.astype(np.int64)
             self._last_target = target_id
             executed = np.array([j.angle(ticks[j.servo_id]) for j in self.joints])
@@ -439,51 +433,71 @@ class DynamixelBridge:
             return MoveAck(**{**ack.__dict__, "retries": self.access.counters.retries - before})
 
     def _poll_done(self) -> bool:
-        """One look at the servos; True (and the move finished) once they have stopped."""
+        """One look at the servos' Moving registers; once none moves, a full read (goal,
+        motion, position), and after any failed attempt in this move a second one that must
+        agree: a status delayed from an earlier read can fool one read, not two alike. A
+        goal found not taken is sent again. True once the move has finished."""
         p = self._pending
         assert p is not None
         elapsed = time.monotonic() - p.started
         if elapsed < p.duration_ms / 1e3:
             return False
-        if self.protocol == 2:
-            addr, length = self._span("moving", "moving_status")
-            data = self.access.group_read(self.ids, addr, length)
-            moving = any(d[0] for d in data.values())
-            status = [d[1] for d in data.values()]
-        else:
-            addr, length = self._span("present_position", "moving")
-            data = self.access.group_read(self.ids, addr, length)
-            moving = any(d[-1] for d in data.values())
-            loads = [int.from_bytes(d[4:6], "little") & 1023 for d in data.values()]
         late = elapsed > p.duration_ms / 1e3 + SETTLE_S + DEADLINE_MARGIN_S
-        if moving and not late:
-            self._quiet = 0
+        moving = self.table["moving"]
+        light = self.access.group_read(self.ids, moving.addr, 1)
+        if any(d[0] for d in light.values()) and not late:
             return False
-        self._quiet += 1
-        if not moving and self._quiet < 2:
-            return False  # stopped: believed once a second look agrees
-        q = self._positions(settled=True)
-        if q is None:
+        first = self._full_read()
+        # a late status can only exist after a failed attempt: then a second read must agree
+        doubt = self.access.counters.retries != p.retries
+        if doubt and first != self._full_read():
+            return False  # still settling, or a late status in one of the reads
+        goal, motion, pose, extra = first
+        lost = {i: t for i, t in p.ticks.items() if goal[i] != t}
+        if lost:  # a write that a servo never took: send it again, wait again
+            self._write_goals(lost, p.duration_ms, p.origin)
+            p.started = time.monotonic()
             return False
-        if moving:
+        if any(motion.values()):
+            if not late:
+                return False
             result = m.DoneResult.TIMEOUT
         elif self.protocol == 2:
-            if all(s & IN_POSITION for s in status):
+            if all(s & IN_POSITION for s in extra.values()):
                 result = m.DoneResult.REACHED
-            elif any(s & FOLLOWING_ERROR for s in status):
+            elif any(s & FOLLOWING_ERROR for s in extra.values()):
                 result = m.DoneResult.TIMEOUT
             else:
                 result = m.DoneResult.STALL
         else:
-            held = max(loads) > STALL_LOAD * 1023
+            held = max(v & 1023 for v in extra.values()) > STALL_LOAD * 1023
             result = m.DoneResult.STALL if held else m.DoneResult.REACHED
+        q = np.array([j.angle(pose[j.servo_id]) for j in self.joints])
+        self._q = q
         self._finish(result, q)
         return True
+
+    def _full_read(self) -> tuple[dict[int, int], ...]:
+        """Goal, Moving, Present Position and (2.0) Moving Status or (1.0) Present Load of
+        every servo, in one read per servo (one SYNC_READ on Protocol 2.0)."""
+        last = "present_position" if self.protocol == 2 else "moving"
+        addr, length = self._span("goal_position", last)
+        data = self.access.group_read(self.ids, addr, length)
+        names = ("goal_position", "moving", "present_position")
+        names += ("moving_status",) if self.protocol == 2 else ("present_load",)
+        out = []
+        for name in names:
+            r = self.table[name]
+            at = r.addr - addr
+            out.append({i: _int(d[at : at + r.size], r.signed) for i, d in data.items()})
+        return tuple(out)
 
     def _finish(self, result: m.DoneResult, q: np.ndarray) -> None:
         p = self._pending
         assert p is not None
         self._pending = None
+        if result != m.DoneResult.ABORTED:
+            self._settled.append(max(0.0, time.monotonic() - p.started - p.duration_ms / 1e3))
         self._done_target, self._done_result = p.target_id, result
         q_wire = m.from_urad(m.to_urad(q))
         self._done[p.target_id] = MoveDone(p.target_id, result, q_wire, self._device_time())
@@ -509,11 +523,15 @@ class DynamixelBridge:
             p = self._pending
             if target_id not in self._done and (p is None or p.target_id != target_id):
                 raise MoveTimeout(f"target {target_id}: no such move is running or finished")
-            wait = (p.started + p.duration_ms / 1e3 - time.monotonic()) if p else 0.0
+            # nothing to learn before the profile ends, and little before the arm has had
+            # the settling time recent moves needed (the first look comes just before it)
+            settle = 0.8 * min(self._settled, default=0.0)
+            wait = (p.started + p.duration_ms / 1e3 + settle - time.monotonic()) if p else 0.0
+            poll = min(max((p.duration_ms / 20e3) if p else 0.0, POLL_S[0]), POLL_S[1])
             limit = (p.duration_ms / 1e3 if p else 0.0) + SETTLE_S + 2 * DEADLINE_MARGIN_S
         deadline = time.monotonic() + (limit if timeout is None else timeout)
         if wait > 0:
-            time.sleep(wait)  # nothing to learn before the profile ends
+            time.sleep(wait)
         while True:
             with self._lock:
                 done = self._done.get(target_id)
@@ -525,7 +543,7 @@ class DynamixelBridge:
                 raise MoveTimeout(
                     f"target {target_id}: the servos did not stop within the deadline"
                 )
-            time.sleep(POLL_S)
+            time.sleep(poll)
 
     # ---- the rest of the Bridge ------------------------------------------------------------------
 

@@ -40,7 +40,7 @@ class ControlTable:
     def by_addr(self) -> dict[int, Register]:
         return {r.addr: r for r in self.registers}
 
-    @property
+    @cached_property
     def size(self) -> int:
         last = max(self.registers, key=lambda r: r.addr)
         return last.addr + last.size

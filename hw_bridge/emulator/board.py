@@ -115,6 +115,7 @@ class BoardFirmware:
     def serve(
         self, frame: Frame, kinds: dict[str, float | None], now: float
     ) -> list[tuple[bytes, float]]:
+        self._take(self.arm.catch_up(now), now)  # the arm as it is now, before the request
         for kind in ("reset_cold_before", "reset_warm_before"):
             if kind in kinds:
                 self.reset(kind == "reset_cold_before")

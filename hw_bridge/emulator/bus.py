@@ -258,17 +258,29 @@ class ServoBus:
             return raw + servo["homing_offset"]
         return min(max(raw, 0), servo.model.max_tick)
 
+    def snapshot(self) -> None:
+        """What the arm is doing now, once per request (every servo's registers read it)."""
+        arm = self.arm
+        profiling = arm.profiling()
+        self._snap = (
+            arm.measured(),
+            profiling,
+            arm.in_position() & ~profiling,
+            arm.effort(),
+            arm.busy,
+            arm.outcome == m.DoneResult.TIMEOUT,
+        )
+
     def refresh(self, servo: Servo, now: float) -> None:
-        """Fill the registers that report the arm, before a read."""
-        arm, j = self.arm, servo.joint
-        q = arm.measured()
-        profiling = bool(arm.profiling()[j])
-        in_position = bool(arm.in_position()[j]) and not profiling
-        timed_out = arm.outcome == m.DoneResult.TIMEOUT and not in_position
-        effort = float(arm.effort()[j]) * servo.direction
+        """Fill the registers that report the arm, before a read (after `snapshot`)."""
+        q, profiling_all, in_position_all, effort_all, busy, timeout = self._snap
+        j = servo.joint
+        profiling, in_position = bool(profiling_all[j]), bool(in_position_all[j])
+        timed_out = timeout and not in_position
+        effort = float(effort_all[j]) * servo.direction
         servo["present_position"] = self._present(servo, q)
         if self.protocol == 2:
-            servo["moving"] = int(arm.busy)
+            servo["moving"] = int(busy)
             status = (IN_POSITION if in_position else 0) | (PROFILE_ONGOING if profiling else 0)
             status |= (FOLLOWING_ERROR if timed_out else 0) | PROFILE_TRAPEZOID
             servo["moving_status"] = status
@@ -278,7 +290,7 @@ class ServoBus:
             servo["present_temperature"] = 32
             servo.put(servo.table["hardware_error_status"], servo.hardware_error)
         else:
-            servo["moving"] = int(arm.busy or timed_out)
+            servo["moving"] = int(busy or timed_out)
             load = min(1023, round(abs(effort) * 1023))
             servo["present_load"] = load | (1024 if effort < 0 else 0)
             servo["present_voltage"] = 120

@@ -45,6 +45,7 @@ class Protocol1Bus(ServoBus):
     ) -> list[tuple[bytes, float]]:
         self.faults_for(kinds)
         self.arm.catch_up(now)
+        self.snapshot()
         packet = self.host.counters.rx_packets
         replies = self._dispatch(ins, now, packet)
         return self.answering(replies, ins.inst == p.READ, ins.inst == p.PING)

@@ -49,7 +49,8 @@ class Protocol2Bus(ServoBus):
 
     def serve(self, ins: p.Instruction, kinds: dict[str, float | None], now: float) -> list[bytes]:
         self.faults_for(kinds)
-        self.arm.catch_up(now)  # registers report the arm as it is now
+        self.arm.catch_up(now)
+        self.snapshot()  # registers report the arm as it is now
         packet = self.host.counters.rx_packets
         replies = self._dispatch(ins, now, packet)
         return self.answering(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -73,3 +74,47 @@ def test_bad_timing_option_is_one_line_usage_error(
     err = capsys.readouterr().err
     assert code == 2 and err.startswith(f"minarm emulator: error: {option[0]}")
     assert len(err.splitlines()) == 1 and not (tmp_path / "tty").exists()
+
+
+def test_bus_emulator_command_calibrate_and_replay_on_the_bus(
+    tmp_path: Path, run_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """The user's path: `minarm emulator --protocol dynamixel` in one terminal (the person's
+    hands typed into it), `minarm calibrate`, then `minarm replay --bus` against it."""
+    link = tmp_path / "ttyBUS"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "minarm_mj.cli", "emulator", "--protocol", "dynamixel",
+         "--link", str(link), "--seed", "9"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None and proc.stdin is not None and proc.stderr is not None
+        assert proc.stdout.readline().strip() == str(link)
+        proc.stderr.readline()  # the banner
+
+        def hands(prompt: str) -> str:
+            words = next(
+                (n for n in model_arm_config().joint_names if f"Move {n} " in prompt), None
+            )
+            proc.stdin.write("home\n" if words is None else f"jog {words} 8\n")
+            proc.stdin.flush()
+            assert proc.stderr.readline().strip().endswith("done")
+            return ""
+
+        monkeypatch.setattr("builtins.input", hands)
+        bus = tmp_path / "bus.toml"
+        assert main(["calibrate", "--port", str(link), "--out", str(bus)]) == 0
+        assert capsys.readouterr().out.strip() == str(bus)
+        log = tmp_path / "bus.jsonl"
+        code = main(["replay", str(run_dir), "--bus", str(bus), "--log", str(log), "--json"])
+        assert code == 0 and json.loads(capsys.readouterr().out)["final_board"] == "WW/WW/WW/WW"
+        sim = tmp_path / "sim.jsonl"
+        assert main(["replay", str(run_dir), "--port", "sim", "--log", str(sim)]) == 0
+        assert main(["compare", str(log), str(sim)]) == 0
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0 and "moves executed" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

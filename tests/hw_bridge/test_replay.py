@@ -32,7 +32,7 @@ from minarm_mj.commands.emulator import model_arm_config
 from minarm_mj.commands.replay import make_task
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import Simulator
-from tests.hw_bridge.conftest import MOVE_TIME, assert_exactly_once, physics_arm
+from tests.hw_bridge.conftest import MOVE_TIME, assert_exactly_once, physics_arm, true_bus
 from tests.hw_bridge.conftest import cli as _cli
 from tests.hw_bridge.conftest import replay_to as _replay
 
@@ -64,13 +64,19 @@ def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
         sim.execute_cell(cell)
 
 
-def test_sim_and_emulator_replays_compare_equal(
-    run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
+def test_sim_board_and_bus_replays_of_one_run_compare_equal(
+    run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, make_bus, tmp_path: Path
 ) -> None:
     emu = make_emulator(arm=physics_arm())
+    bus_emu = make_bus("dynamixel")
     _replay(emu.port, scene, task, tmp_path / "serial.jsonl")
     _replay("sim", scene, task, tmp_path / "sim.jsonl")
+    _replay(bus_emu.port, scene, task, tmp_path / "bus.jsonl", true_bus(bus_emu))
     a, b = read_log(tmp_path / "serial.jsonl"), read_log(tmp_path / "sim.jsonl")
+    bus = read_log(tmp_path / "bus.jsonl")
+    for x, y in ((a, bus), (b, bus)):  # one physics behind all three: one replay
+        result = compare_logs(x, y)
+        assert result.equal, result.differences
     assert assert_log_executed_once(emu.record, a) == 0
     assert [s["target_id"] for s in a.steps] == list(range(1, len(task.moves) + 1))
     assert a.completed and b.completed and not a.truncated
@@ -78,6 +84,8 @@ def test_sim_and_emulator_replays_compare_equal(
     assert a.header["policy_hash"] == b.header["policy_hash"]
     presses = [s for s in b.steps if s["phase"] == PRESS]
     assert [s["touch"] for s in presses] == list(task.cells)  # every press hit its cell
+    assert {s["done"] for s in presses} <= {"stall", "timeout"}  # held by the cell: contact
+    assert [s["done"] for s in a.steps] == [s["done"] for s in b.steps]
     assert b.end["final_board"] == task.board.spec(0) and b.end["return"] == -7.0
     result = compare_logs(a, b)
     assert result.equal, result.differences
