@@ -18,47 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import statistics
 import sys
-import tempfile
 import time
 from typing import Any
 
+from bench_replay import EmulatorProcess
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, PacketHandler, PortHandler
-
-
-def _serve(link: str, protocol: str, seed: int, ready: Any, stop: Any, out: Any) -> None:
-    from hw_bridge.emulator.bus import BusEmulator
-    from minarm_mj.physics_arm import PhysicsArm
-    from minarm_mj.scene import build_scene
-
-    emu = BusEmulator(PhysicsArm(build_scene(check_reach=False)), protocol, link, seed=seed)
-    emu.start()
-    ready.put([(s.id, s.model.name, s.direction, s.zero) for s in emu.servos])
-    stop.wait()
-    out.put({"moves": emu.moves_executed, "rx": emu.counters.rx_packets})
-    emu.stop()
-
-
-class BusProcess:
-    """The bus emulator in a spawned child; `mounting` is its drawn truth (for a bus file)."""
-
-    def __init__(self, protocol: str = "dynamixel", seed: int = 1) -> None:
-        ctx = mp.get_context("spawn")
-        self.link = os.path.join(tempfile.mkdtemp(prefix="minarm-bench-bus-"), "tty")
-        self._ready, self._stop, self._out = ctx.Queue(), ctx.Event(), ctx.Queue()
-        args = (self.link, protocol, seed, self._ready, self._stop, self._out)
-        self._proc = ctx.Process(target=_serve, args=args)
-        self._proc.start()
-        self.mounting = self._ready.get(timeout=120)
-
-    def close(self) -> dict[str, int]:
-        self._stop.set()
-        out = self._out.get(timeout=60)
-        self._proc.join(timeout=30)
-        return out
 
 
 def bench_sync_reads(n: int, repeats: int) -> dict[str, Any]:
@@ -66,7 +33,7 @@ def bench_sync_reads(n: int, repeats: int) -> dict[str, Any]:
     the bridge's (which waits on the descriptor instead of spinning)."""
     from hw_bridge.dynamixel.access import _Port
 
-    bus = BusProcess()
+    bus = EmulatorProcess("dynamixel", "", 1)
     out: dict[str, Any] = {"servos": 7, "reads": n, "repeats": repeats}
     try:
         for name, port_type in (("sdk_port", PortHandler), ("bridge_port", _Port)):
@@ -91,7 +58,7 @@ def bench_sync_reads(n: int, repeats: int) -> dict[str, Any]:
                 "failed": failures,
             }
     finally:
-        bus.close()
+        bus.finish()
     return out
 
 
@@ -105,7 +72,7 @@ def _one_move_counts(protocol: str, move_s: float) -> dict[str, Any]:
 
     scene = build_scene()
     config = scene_arm_config(scene)
-    bus = BusProcess(protocol)
+    bus = EmulatorProcess(protocol, "", 1)
     joints = tuple(
         JointServo(name, sid, MODELS[model], direction, zero)
         for name, (sid, model, direction, zero) in zip(
@@ -136,7 +103,7 @@ def _one_move_counts(protocol: str, move_s: float) -> dict[str, Any]:
             )
     finally:
         bridge.close()
-        bus.close()
+        bus.finish()
     return {"protocol": protocol, "moves": counts}
 
 

@@ -33,6 +33,7 @@ import serial
 from dynamixel_sdk import (
     BROADCAST_ID,
     COMM_SUCCESS,
+    INST_PING,
     GroupSyncWrite,
     PacketHandler,
     PortHandler,
@@ -258,15 +259,32 @@ class BusAccess:
     # ---- calls -----------------------------------------------------------------------------------
 
     def ping(self, servo_id: int) -> int | None:
-        """Model number, or None when nothing answers every try."""
+        """Model number, or None when nothing answers every try. (Not the SDK's ping: it
+        takes any status of that id for the answer and, on Protocol 1.0, fails with an
+        IndexError on a short one.)"""
         for _ in range(self.retries + 1):
             self.counters.transactions += 1
             self.counters.tx_bytes += 10 if self.protocol == 2 else 6
-            model, result, _ = self._sdk(lambda: self.ph.ping(self.port, servo_id))
-            if result == COMM_SUCCESS:  # (Protocol 1.0: the SDK reads the model number too)
-                self.counters.rx_bytes += self._status_bytes + (3 if self.protocol == 2 else 8)
-                return int(model)
+            data, result, _ = self._sdk(lambda: self._ping_once(servo_id))
+            if result == COMM_SUCCESS:
+                self.counters.rx_bytes += self._status_bytes + 3 if self.protocol == 2 else 6
+                if self.protocol == 2:
+                    return int.from_bytes(data[:2], "little")
+                return self.read_int(servo_id, 0, 2)  # Protocol 1.0: the model number register
+            self._shape = (self._shape + 1) % SHAPES
         return None
+
+    def _ping_once(self, servo_id: int) -> tuple[bytes, int, int]:
+        packet = [0] * (10 if self.protocol == 2 else 6)
+        if self.protocol == 2:
+            packet[4:8] = [servo_id, 3, 0, INST_PING]
+        else:
+            packet[2:5] = [servo_id, 2, INST_PING]
+        result = self.ph.txPacket(self.port, packet)
+        if result != COMM_SUCCESS:
+            return b"", result, 0
+        self.port.setPacketTimeout(self._status_bytes + 3)
+        return self._status(servo_id, 3 if self.protocol == 2 else 0)
 
     def read(self, servo_id: int, addr: int, length: int) -> bytes:
         return self._recovering(lambda: self._read(servo_id, addr, length))

@@ -438,6 +438,11 @@ def _bogus_length(reply: bytes) -> bytes:
     return b"\x00" + cobs_encode(body) + b"\x00"
 
 
+FIRMWARE_OPTIONS = frozenset(
+    ("watchdog_s", "stale_at_open", "protocol", "schema_hash", "firmware", "event_resend_s")
+)
+
+
 class BoardEmulator(PtyDevice):
     """The board on a pty: `PtyDevice` + `BoardFirmware` + an arm. Given an ArmConfig
     instead of an arm, the arm is a `KinematicArm` (the link tests' arm)."""
@@ -447,32 +452,23 @@ class BoardEmulator(PtyDevice):
         arm: ServoArm | ArmConfig,
         link: str | None = None,
         *,
-        baud: int = 1_000_000,
-        realistic: bool = False,
-        latency_ms: float = 1.0,
         faults: str | FaultPlan | None = None,
         seed: int = 0,
-        echo: bool = False,
         lag_s: float = 0.0,
         noise_urad: float = 0.0,
-        **firmware: Any,
+        **options: Any,
     ) -> None:
+        """`options`: BoardFirmware's (watchdog_s, stale_at_open, protocol, ...) and
+        PtyDevice's (baud, realistic, latency_ms, echo)."""
+        firmware = {k: v for k, v in options.items() if k in FIRMWARE_OPTIONS}
+        host = {k: v for k, v in options.items() if k not in FIRMWARE_OPTIONS}
         if isinstance(arm, ArmConfig):
             arm = KinematicArm(arm, lag_s=lag_s, noise_urad=noise_urad, seed=seed)
         self.firmware = BoardFirmware(arm, **firmware)
         self.arm = arm
         self.config = arm.config
         plan = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults, BOARD)
-        super().__init__(
-            self.firmware,
-            link,
-            baud=baud,
-            realistic=realistic,
-            latency_ms=latency_ms,
-            faults=plan,
-            seed=seed,
-            echo=echo,
-        )
+        super().__init__(self.firmware, link, faults=plan, seed=seed, **host)
 
     @property
     def record(self) -> list[Executed]:

@@ -26,7 +26,7 @@ import math
 import random
 import time
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -45,6 +45,7 @@ from hw_bridge.dynamixel.tables import (
 )
 from hw_bridge.emulator.arm import ServoArm
 from hw_bridge.emulator.host import PtyDevice
+from hw_bridge.faults import BUS, FaultPlan
 
 PROTOCOLS = {"dynamixel": 2, "dynamixel-1": 1}
 # shoulder and elbow joints carry the arm, the wrist only the pointer (MJCF servo classes)
@@ -436,36 +437,25 @@ class BusEmulator(PtyDevice):
         protocol: str = "dynamixel",
         link: str | None = None,
         *,
-        baud: int = 1_000_000,
-        realistic: bool = False,
-        latency_ms: float = 1.0,
-        faults: object = None,
+        faults: str | FaultPlan | None = None,
         seed: int = 0,
-        echo: bool = False,
         models: tuple[str, ...] | None = None,
+        **host: Any,
     ) -> None:
+        """`host`: PtyDevice's options (baud, realistic, latency_ms, echo)."""
         from hw_bridge.emulator.dxl1 import Protocol1Bus
         from hw_bridge.emulator.dxl2 import Protocol2Bus
-        from hw_bridge.faults import BUS, FaultPlan
 
         if protocol not in PROTOCOLS:
             raise ValueError(f"unknown bus protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
         front_type = Protocol2Bus if PROTOCOLS[protocol] == 2 else Protocol1Bus
+        baud = host.get("baud", 1_000_000)
         self.bus = front_type(arm, seed=seed, baud=baud, models=models)
         self.arm = arm
         self.config = arm.config
         self.protocol = protocol
-        plan = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults, BUS)  # type: ignore[arg-type]
-        super().__init__(
-            self.bus,
-            link,
-            baud=baud,
-            realistic=realistic,
-            latency_ms=latency_ms,
-            faults=plan,
-            seed=seed,
-            echo=echo,
-        )
+        plan = faults if isinstance(faults, FaultPlan) else FaultPlan.parse(faults, BUS)
+        super().__init__(self.bus, link, faults=plan, seed=seed, **host)
 
     @property
     def servos(self) -> list[Servo]:

@@ -9,6 +9,7 @@ import io
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -80,20 +81,25 @@ def make_emulator(tmp_path: Path) -> Iterator[Callable[..., BoardEmulator]]:
 
 
 @pytest.fixture
-def make_bridge() -> Iterator[Callable[..., SerialBridge]]:
-    opened: list[SerialBridge] = []
+def opened() -> Iterator[list[Any]]:
+    """Bridges a test connected: closed after it."""
+    bridges: list[Any] = []
+    yield bridges
+    for bridge in bridges:
+        bridge.close()
 
+
+@pytest.fixture
+def make_bridge(opened: list[Any]) -> Callable[..., SerialBridge]:
     def factory(emu: BoardEmulator, **kwargs: object) -> SerialBridge:
         kwargs.setdefault("config", make_config())
         kwargs.setdefault("seed", 1)
         bridge = SerialBridge(emu.port, emu.baud, **kwargs)  # type: ignore[arg-type]
-        bridge.connect()
         opened.append(bridge)
+        bridge.connect()
         return bridge
 
-    yield factory
-    for bridge in opened:
-        bridge.close()
+    return factory
 
 
 def poses(n: int, seed: int = 0) -> np.ndarray:
@@ -158,19 +164,16 @@ def make_bus(tmp_path: Path) -> Iterator[Callable[..., BusEmulator]]:
 
 
 @pytest.fixture
-def make_dxl(scene: Scene) -> Iterator[Callable[..., DynamixelBridge]]:
+def make_dxl(scene: Scene, opened: list[Any]) -> Callable[..., DynamixelBridge]:
     """A connected DynamixelBridge on an emulator's bus, calibrated by the emulator's truth."""
-    opened: list[DynamixelBridge] = []
 
     def factory(emu: BusEmulator, **kwargs: object) -> DynamixelBridge:
         bridge = DynamixelBridge(true_bus(emu), scene_arm_config(scene), seed=1, **kwargs)  # type: ignore[arg-type]
-        bridge.connect()
         opened.append(bridge)
+        bridge.connect()
         return bridge
 
-    yield factory
-    for bridge in opened:
-        bridge.close()
+    return factory
 
 
 MOVE_TIME = 0.3  # s per cell move in replay tests (the legs: 60, 180, 60 ms)
