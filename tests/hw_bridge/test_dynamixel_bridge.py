@@ -6,6 +6,7 @@ overloads; every bad input refused in one line before anything moves."""
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,9 +65,10 @@ def test_nothing_moves_before_the_ease_in(protocol: str, scene: Scene, make_bus)
     bridge = DynamixelBridge(true_bus(emu), scene_arm_config(scene))
     try:
         bridge.connect()
-        before = emu.arm.q
+        assert not emu.arm.busy  # no servo was given anything to do
+        time.sleep(0.1)
         bridge.status()
-        assert np.array_equal(emu.arm.q, before) and np.allclose(before, moved)
+        assert np.array_equal(emu.arm.q, moved)
         assert not [c for c in emu.record if c.torque]  # no goal taken with torque on
         assert all(s.torque for s in emu.servos)
     finally:

@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,3 +119,29 @@ def test_bus_emulator_command_calibrate_and_replay_on_the_bus(
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_ctrl_c_stops_the_replay_and_returns_the_arm_to_rest(run_dir: Path, tmp_path: Path) -> None:
+    log = tmp_path / "interrupted.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "minarm_mj.cli", "replay", str(run_dir), "--port", "sim",
+         "--realtime", "--log", str(log)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (
+            log.exists() and log.read_text().count("\n") >= 3
+        ):
+            time.sleep(0.05)  # the header and the ease-in are written: the replay runs
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "back to rest" in err and "Traceback" not in err
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    assert lines[-1]["type"] == "end" and lines[-1]["status"] == "interrupted"
+    assert lines[-2]["phase"] == "rest" and lines[-2]["done"] == "reached"

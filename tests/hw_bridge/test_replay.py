@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -24,12 +25,13 @@ from hw_bridge.replay import (
     ReplayTask,
     plan_moves,
     read_log,
+    replay,
 )
 from ik.trajectory import CELL_MOVE_PHASES as PHASES
 from learning.board import Board
 from minarm_mj.cli import main
 from minarm_mj.commands.emulator import model_arm_config
-from minarm_mj.commands.replay import make_task
+from minarm_mj.commands.replay import connect, make_task, open_bridge
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import Simulator
 from tests.hw_bridge.conftest import MOVE_TIME, assert_exactly_once, physics_arm, true_bus
@@ -256,3 +258,62 @@ def test_a_move_time_no_device_can_run_is_refused_before_connecting(
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1 and "--move-time" in err
     assert emu.counters.rx_frames == 0 and emu.record == []
+
+
+def test_compare_tells_how_each_move_ended_and_quantises_by_the_coarser_log(
+    scene: Scene, task: ReplayTask, tmp_path: Path
+) -> None:
+    _replay("sim", scene, task, tmp_path / "sim.jsonl")
+    base = read_log(tmp_path / "sim.jsonl")
+    assert compare_logs(base, base).equal
+    press = next(i for i, s in enumerate(base.steps) if s["phase"] == PRESS)
+    other = read_log(tmp_path / "sim.jsonl")
+    other.steps[press]["done"] = "reached" if other.steps[press]["done"] != "reached" else "stall"
+    assert any("done" in d for d in compare_logs(base, other).differences)
+    # a servo bus executes whole ticks: q_exec within half the coarser log's tick is equal
+    bus = read_log(tmp_path / "sim.jsonl")
+    bus.header["bridge"]["resolution_rad"] = 2 * math.pi / 4096
+    for s in bus.steps[1:]:
+        s["q_exec"] = [q + 0.7e-3 for q in s["q_exec"]]
+    assert compare_logs(base, bus).equal
+    bus.steps[3]["q_exec"][0] += 0.2e-3  # 0.9 mrad: more than half a tick
+    assert any("q_exec" in d for d in compare_logs(base, bus).differences)
+
+
+@pytest.mark.parametrize("where", ["sim", "bus"])
+def test_a_stop_request_ends_the_leg_stops_and_returns_to_rest(
+    where: str, scene: Scene, task: ReplayTask, make_bus, tmp_path: Path
+) -> None:
+    """Ctrl-C's path: the replay sees the request before its next leg, stops the arm and
+    brings it home at the ease-in speed; the log ends "interrupted"."""
+    import threading
+
+    from hw_bridge.replay import REST, ReplayInterrupted
+
+    if where == "sim":
+        bridge = open_bridge("sim", None, scene)
+    else:
+        emu = make_bus("dynamixel")
+        bridge = open_bridge(emu.port, None, scene, bus=true_bus(emu))
+    stop = threading.Event()
+    moves = bridge.move
+
+    def move_then_ask_to_stop(target_id, q, duration, **kw):  # Ctrl-C during step 4
+        ack = moves(target_id, q, duration, **kw)
+        if target_id == 4:
+            stop.set()
+        return ack
+
+    bridge.move = move_then_ask_to_stop  # type: ignore[method-assign]
+    info = connect(bridge, task)
+    try:
+        with ReplayLog(tmp_path / "stopped.jsonl") as writer, pytest.raises(ReplayInterrupted):
+            replay(bridge, info, task, writer, stop)
+        home = bridge.measured_joints()
+    finally:
+        bridge.close()
+    log = read_log(tmp_path / "stopped.jsonl")
+    assert log.end["status"] == "interrupted" and log.end["steps"] == 4
+    assert [s["phase"] for s in log.steps][-1] == REST and len(log.steps) == 5
+    assert log.steps[-1]["q_cmd"] == scene.kin.home.tolist() and log.steps[-1]["done"] == "reached"
+    assert np.allclose(home, scene.kin.home, atol=2e-3)
