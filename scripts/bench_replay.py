@@ -140,7 +140,7 @@ def main() -> int:
     scene = build_scene()
     board = Board.from_spec(CONFIG_A_SPEC)
     start = board.reset(board.index(*CONFIG_A_START))
-    cells = _cells((args.targets - 3) // 3, board.n_cells, start.position, args.seed)
+    cells = _cells(-(-(args.targets - 3) // 3), board.n_cells, start.position, args.seed)
     task = make_task(
         scene, board, start, cells, default_v_b(board), args.move_time, {"source": "bench"}
     )

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import math
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -44,32 +44,9 @@ class ArmEvent:
     result: m.DoneResult | None = None  # for "done"
 
 
-@runtime_checkable
-class Arm(Protocol):
-    """What a protocol front end drives; `ServoArm` implements it."""
-
-    @property
-    def config(self) -> ArmConfig: ...
-
-    @property
-    def busy(self) -> bool: ...
-
-    @property
-    def goal(self) -> np.ndarray: ...
-
-    def power_on(self) -> None: ...
-
-    def command(self, q: np.ndarray, durations: np.ndarray, joints: np.ndarray | None) -> None: ...
-
-    def hold(self) -> list[ArmEvent]: ...
-
-    def catch_up(self, now: float) -> list[ArmEvent]: ...
-
-    def measured(self) -> np.ndarray: ...
-
-
-class ServoArm:
-    """Per-joint minimum-jerk profiles and the settle rule; physics in a subclass."""
+class ServoArm(ABC):
+    """The arm interface of every front end: per-joint minimum-jerk profiles and the settle
+    rule here, the physics in a subclass (the abstract methods)."""
 
     def __init__(
         self,
@@ -103,36 +80,38 @@ class ServoArm:
 
     # ---- physics hooks --------------------------------------------------------------------
 
+    @abstractmethod
     def _reset_physics(self) -> None:
-        raise NotImplementedError
+        """The arm at its home pose, at rest (the servos' power-on)."""
 
+    @abstractmethod
     def _drive(self, joints: np.ndarray, setpoint: np.ndarray) -> None:
         """Send `setpoint` to the servos of `joints` (a boolean mask)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _advance(self) -> None:
         """One control period of physics."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def q(self) -> np.ndarray:
         """Present joint angles, rad."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _speed(self) -> float:
         """Fastest joint, rad/s."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _contact(self) -> bool:
-        raise NotImplementedError
+        """The tip touches something (the board's cells)."""
 
+    @abstractmethod
     def place(self, q: np.ndarray) -> None:
         """Moved by hand with the torque off: the arm is at `q`, at rest, holding there."""
-        raise NotImplementedError
 
+    @abstractmethod
     def effort(self) -> np.ndarray:
         """Each servo's effort as a signed fraction of its limit (a servo's Present Load)."""
-        raise NotImplementedError
 
     # ---- the state every front end reads ---------------------------------------------------
 
