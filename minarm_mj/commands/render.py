@@ -32,6 +32,7 @@ from learning.runs import (
     EpisodeRecord,
     RunFolderError,
     load_agent,
+    read_config,
     read_episodes,
     read_json,
 )
@@ -254,7 +255,7 @@ def load_run(run_dir: Path) -> tuple[Board, State | None, dict[str, Any]]:
     """Board, fixed start and arm settings of a run folder, or a one-line error."""
     if not (run_dir / CONFIG).is_file():
         raise UsageError(f"{run_dir}: not a run folder (no {CONFIG})")
-    return _run_settings(run_dir / CONFIG, read_json(run_dir / CONFIG))
+    return _run_settings(run_dir / CONFIG, read_config(run_dir))
 
 
 def run(args: argparse.Namespace) -> int:

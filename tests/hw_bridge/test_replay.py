@@ -3,9 +3,8 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
+import math
 import re
 import subprocess
 import sys
@@ -17,7 +16,7 @@ import pytest
 from hw_bridge import messages as m
 from hw_bridge.bridge import ArmConfig
 from hw_bridge.compare import compare_logs
-from hw_bridge.emulator import DeviceEmulator
+from hw_bridge.emulator.board import BoardEmulator
 from hw_bridge.replay import (
     PRESS,
     LogContents,
@@ -32,48 +31,12 @@ from ik.trajectory import CELL_MOVE_PHASES as PHASES
 from learning.board import Board
 from minarm_mj.cli import main
 from minarm_mj.commands.emulator import model_arm_config
-from minarm_mj.commands.replay import connect, load_source, make_task, open_bridge
+from minarm_mj.commands.replay import connect, make_task, open_bridge
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import Simulator
-from tests.hw_bridge.conftest import assert_exactly_once
-
-MOVE_TIME = 0.3
-
-
-def _cli(*argv: str) -> tuple[int, str]:
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        code = main(list(argv))
-    return code, out.getvalue()
-
-
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("run") / "tiny"
-    code, _ = _cli(
-        "train", "--backend", "logic", "--agent", "factored", "--actions", "30",
-        "--out", str(folder), "--no-plots", "--json",
-    )  # fmt: skip
-    assert code == 0
-    return folder
-
-
-@pytest.fixture
-def task(run_dir: Path, scene: Scene) -> ReplayTask:
-    source = load_source(run_dir)
-    return make_task(
-        scene, source.board, source.start, source.cells, source.v_b, MOVE_TIME, source.header
-    )
-
-
-def _replay(port: str, scene: Scene, task: ReplayTask, log: Path) -> None:
-    bridge = open_bridge(port, 1_000_000, scene)
-    info = connect(bridge, task)
-    try:
-        with ReplayLog(log) as writer:
-            replay(bridge, info, task, writer)
-    finally:
-        bridge.close()
+from tests.hw_bridge.conftest import MOVE_TIME, assert_exactly_once, physics_arm, true_bus
+from tests.hw_bridge.conftest import cli as _cli
+from tests.hw_bridge.conftest import replay_to as _replay
 
 
 def assert_log_executed_once(record: list, log: LogContents) -> int:
@@ -90,8 +53,9 @@ def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
     cells = [7, 7, 4]
     sim = Simulator(scene, move_time=5.0)
     sim.rest_above(6)
-    moves = plan_moves(table.hover, table.touch, 6, cells, 5.0, PHASES)
-    assert [moves[0].phase, moves[-1].phase] == ["approach", "retreat"]
+    moves = plan_moves(table.hover, table.touch, 6, cells, 5.0, PHASES, scene.kin.home)
+    assert [mv.phase for mv in moves[:2]] == ["ease_in", "approach"]
+    assert moves[-1].phase == "retreat" and np.array_equal(moves[0].q_cmd, scene.kin.home)
     assert np.array_equal(moves[-1].q_cmd, table.hover[4])
     for k, cell in enumerate(cells, start=1):
         trajectory = sim.press_trajectory(table.hover[cell], table.touch[cell])
@@ -102,13 +66,19 @@ def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
         sim.execute_cell(cell)
 
 
-def test_sim_and_emulator_replays_compare_equal(
-    run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
+def test_sim_board_and_bus_replays_of_one_run_compare_equal(
+    run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, make_bus, tmp_path: Path
 ) -> None:
-    emu = make_emulator(config=model_arm_config())
+    emu = make_emulator(arm=physics_arm())
+    bus_emu = make_bus("dynamixel")
     _replay(emu.port, scene, task, tmp_path / "serial.jsonl")
     _replay("sim", scene, task, tmp_path / "sim.jsonl")
+    _replay(bus_emu.port, scene, task, tmp_path / "bus.jsonl", true_bus(bus_emu))
     a, b = read_log(tmp_path / "serial.jsonl"), read_log(tmp_path / "sim.jsonl")
+    bus = read_log(tmp_path / "bus.jsonl")
+    for x, y in ((a, bus), (b, bus)):  # one physics behind all three: one replay
+        result = compare_logs(x, y)
+        assert result.equal, result.differences
     assert assert_log_executed_once(emu.record, a) == 0
     assert [s["target_id"] for s in a.steps] == list(range(1, len(task.moves) + 1))
     assert a.completed and b.completed and not a.truncated
@@ -116,6 +86,8 @@ def test_sim_and_emulator_replays_compare_equal(
     assert a.header["policy_hash"] == b.header["policy_hash"]
     presses = [s for s in b.steps if s["phase"] == PRESS]
     assert [s["touch"] for s in presses] == list(task.cells)  # every press hit its cell
+    assert {s["done"] for s in presses} <= {"stall", "timeout"}  # held by the cell: contact
+    assert [s["done"] for s in a.steps] == [s["done"] for s in b.steps]
     assert b.end["final_board"] == task.board.spec(0) and b.end["return"] == -7.0
     result = compare_logs(a, b)
     assert result.equal, result.differences
@@ -131,7 +103,7 @@ def test_replay_with_faults_compares_equal_and_lists_reissues(
     scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
 ) -> None:
     # every kind of the matrix a pty can express but "gone", about every 8th frame
-    emu = make_emulator(config=model_arm_config(), faults="every=8,seed=4")
+    emu = make_emulator(arm=physics_arm(), faults="every=8,seed=4")
     _replay(emu.port, scene, task, tmp_path / "faults.jsonl")
     _replay("sim", scene, task, tmp_path / "sim.jsonl")
     a = read_log(tmp_path / "faults.jsonl")
@@ -191,7 +163,7 @@ def test_a_foreign_device_is_refused_before_anything_moves(
     mismatch: str, run_dir: Path, make_emulator, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     if mismatch == "limits":
-        emu: DeviceEmulator = make_emulator(config=_foreign_config())
+        emu: BoardEmulator = make_emulator(config=_foreign_config())
     else:
         emu = make_emulator(config=model_arm_config(), schema_hash=m.SCHEMA_HASH ^ 1)
     log = tmp_path / "refused.jsonl"
@@ -275,3 +247,73 @@ def test_link_entries_appended_meanwhile_are_not_lost(tmp_path: Path) -> None:
             run.link_events(step)
     written = [json.loads(line)["n"] for line in (tmp_path / "link.jsonl").read_text().split()]
     assert written == [0, 1, 2]
+
+
+@pytest.mark.parametrize("move_time", ["1e9", "61", "0.001", "nan", "-1"])
+def test_a_move_time_no_device_can_run_is_refused_before_connecting(
+    move_time: str, run_dir: Path, make_emulator, capsys: pytest.CaptureFixture
+) -> None:
+    emu = make_emulator(config=model_arm_config())
+    code = main(["replay", str(run_dir), "--port", emu.port, "--move-time", move_time])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "--move-time" in err
+    assert emu.counters.rx_frames == 0 and emu.record == []
+
+
+def test_compare_tells_how_each_move_ended_and_quantises_by_the_coarser_log(
+    scene: Scene, task: ReplayTask, tmp_path: Path
+) -> None:
+    _replay("sim", scene, task, tmp_path / "sim.jsonl")
+    base = read_log(tmp_path / "sim.jsonl")
+    assert compare_logs(base, base).equal
+    press = next(i for i, s in enumerate(base.steps) if s["phase"] == PRESS)
+    other = read_log(tmp_path / "sim.jsonl")
+    other.steps[press]["done"] = "reached" if other.steps[press]["done"] != "reached" else "stall"
+    assert any("done" in d for d in compare_logs(base, other).differences)
+    # a servo bus executes whole ticks: q_exec within half the coarser log's tick is equal
+    bus = read_log(tmp_path / "sim.jsonl")
+    bus.header["bridge"]["resolution_rad"] = 2 * math.pi / 4096
+    for s in bus.steps[1:]:
+        s["q_exec"] = [q + 0.7e-3 for q in s["q_exec"]]
+    assert compare_logs(base, bus).equal
+    bus.steps[3]["q_exec"][0] += 0.2e-3  # 0.9 mrad: more than half a tick
+    assert any("q_exec" in d for d in compare_logs(base, bus).differences)
+
+
+@pytest.mark.parametrize("where", ["sim", "bus"])
+def test_a_stop_request_ends_the_leg_stops_and_returns_to_rest(
+    where: str, scene: Scene, task: ReplayTask, make_bus, tmp_path: Path
+) -> None:
+    """Ctrl-C's path: the replay sees the request before its next leg, stops the arm and
+    brings it home at the ease-in speed; the log ends "interrupted"."""
+    import threading
+
+    from hw_bridge.replay import REST, ReplayInterrupted
+
+    if where == "sim":
+        bridge = open_bridge("sim", None, scene)
+    else:
+        emu = make_bus("dynamixel")
+        bridge = open_bridge(emu.port, None, scene, bus=true_bus(emu))
+    stop = threading.Event()
+    moves = bridge.move
+
+    def move_then_ask_to_stop(target_id, q, duration, **kw):  # Ctrl-C during step 4
+        ack = moves(target_id, q, duration, **kw)
+        if target_id == 4:
+            stop.set()
+        return ack
+
+    bridge.move = move_then_ask_to_stop  # type: ignore[method-assign]
+    info = connect(bridge, task)
+    try:
+        with ReplayLog(tmp_path / "stopped.jsonl") as writer, pytest.raises(ReplayInterrupted):
+            replay(bridge, info, task, writer, stop)
+        home = bridge.measured_joints()
+    finally:
+        bridge.close()
+    log = read_log(tmp_path / "stopped.jsonl")
+    assert log.end["status"] == "interrupted" and log.end["steps"] == 4
+    assert [s["phase"] for s in log.steps][-1] == REST and len(log.steps) == 5
+    assert log.steps[-1]["q_cmd"] == scene.kin.home.tolist() and log.steps[-1]["done"] == "reached"
+    assert np.allclose(home, scene.kin.home, atol=2e-3)
