@@ -11,10 +11,18 @@ are `learning.runs`'; this module decides when what is written, so that:
 - one process writes a folder: RUN_DIR/.lock is held with flock(2) for the life of the run
   (the kernel drops it when the process dies, SIGKILL included, so no stale lock is left),
   and a second writer gets a one-line error naming the holder (`RunLock`);
-- a crash loses at most the checkpoints' gap: records are flushed to the OS before the
-  checkpoint that counts them, and the checkpoint is written (fsync'd records, then the
-  NPZ by temp file + rename) by a thread of its own while training goes on, one at a time
-  and in order (`CheckpointWriter`). A SIGKILL during a write leaves the previous one.
+- a SIGKILL loses at most the checkpoints' gap (by default on the arm, the episode in
+  progress): a checkpoint hands the records' new rows to the OS, then swaps a complete new
+  checkpoint.npz into place (`learning.runs.swap_in`) on the training thread, so once an
+  episode's checkpoint call returns, a SIGKILL cannot lose it: what the OS holds outlives
+  the process. It does not fsync: that guards against power loss, not SIGKILL, and costs
+  milliseconds (a checkpoint is ~1 ms of a ~25 ms arm episode). Against power loss
+  a copy, checkpoint.synced.npz, is made durable at the process's first checkpoint and
+  then every SYNC_SECONDS, off the training thread (`CheckpointSyncer`: records fsync'd,
+  then the copy written, fsync'd and renamed, then the folder fsync'd); the final
+  checkpoint is fsync'd itself and the copy removed. A resume takes checkpoint.npz or,
+  where it is unreadable or counts record rows that are not there (a power loss can
+  leave either), the synced copy (`last_checkpoint`).
 - a run is resumable from its first moment: a process's first checkpoint comes before it
   writes config.json (which marks the folder as holding a run, and records what a resume
   changed), so a checkpoint and the config it belongs to never disagree.
@@ -36,34 +44,37 @@ import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import Any, BinaryIO
 
 from learning.agents import Agent
 from learning.runs import (
     AGENT,
     CHECKPOINT,
     CONFIG,
-    EPISODES,
+    SPARE,
     SUMMARY,
+    SYNCED_CHECKPOINT,
     Checkpoint,
     RunFolderError,
     checkpoint_arrays,
+    config_digest,
     episode_row,
     iter_episodes,
     load_checkpoint,
+    npz_parts,
     read_json,
     save_agent,
+    swap_in,
+    sync_folder,
     write_atomic,
     write_json,
-    write_npz,
 )
 from learning.training import EPISODE_FIELDS, EpisodeRecord, LearningCurve, LoopState, Trainer
 
 LOCK = ".lock"
 TEMPORARY = ".*.tmp"  # what `learning.runs.write_atomic` leaves behind when killed
 SCAN_BYTES = 1 << 20
+SYNC_SECONDS = 5.0  # how often the synced checkpoint copy is refreshed (power loss)
 
 
 class RunFolderBusy(RunFolderError):
@@ -153,30 +164,52 @@ def lock_holder(folder: Path) -> str | None:
 # --- append-only records ----------------------------------------------------------------
 
 
+def _rows_end(f: BinaryIO, path: Path, header: str | None, keep: int) -> int:
+    """The offset just past the header and `keep` rows of a record open at its start (a
+    row not ended by a newline, half-written by a crash, is no row); `header` None: any."""
+    line = f.readline()
+    if header is not None and line != header.encode():
+        raise RunFolderError(f"{path}: not the record this run writes (its header differs)")
+    if not line.endswith(b"\n"):
+        raise RunFolderError(f"{path}: has no header line")
+    offset, rows = f.tell(), 0
+    while rows < keep:
+        chunk = f.read(SCAN_BYTES)
+        if not chunk:
+            raise RunFolderError(f"{path}: has {rows} rows, the checkpoint counted {keep}")
+        n = chunk.count(b"\n")
+        if rows + n < keep:
+            rows, offset = rows + n, offset + len(chunk)
+            continue
+        at = -1
+        for _ in range(keep - rows):
+            at = chunk.index(b"\n", at + 1)
+        rows, offset = keep, offset + at + 1
+    return offset
+
+
 def truncate_record(path: Path, header: str, keep: int) -> None:
-    """Cut a record file back to its header and `keep` rows, in place, reading it in chunks
-    (a row not ended by a newline, half-written by a crash, is no row)."""
+    """Cut a record file back to its header and `keep` rows, in place, reading it in chunks."""
     try:
         f = open(path, "r+b")  # noqa: SIM115  (closed below)
     except FileNotFoundError:
         raise RunFolderError(f"{path}: no such file") from None
     with f:
-        if f.readline() != header.encode():
-            raise RunFolderError(f"{path}: not the record this run writes (its header differs)")
-        offset, rows = f.tell(), 0
-        while rows < keep:
-            chunk = f.read(SCAN_BYTES)
-            if not chunk:
-                raise RunFolderError(f"{path}: has {rows} rows, the checkpoint counted {keep}")
-            n = chunk.count(b"\n")
-            if rows + n < keep:
-                rows, offset = rows + n, offset + len(chunk)
-                continue
-            at = -1
-            for _ in range(keep - rows):
-                at = chunk.index(b"\n", at + 1)
-            rows, offset = keep, offset + at + 1
-        f.truncate(offset)
+        f.truncate(_rows_end(f, path, header, keep))
+
+
+def check_record_rows(path: Path, keep: int) -> None:
+    """Raise RunFolderError unless the record holds a header and at least `keep` rows."""
+    try:
+        with open(path, "rb") as f:
+            _rows_end(f, path, None, keep)
+    except FileNotFoundError:
+        raise RunFolderError(f"{path}: no such file") from None
+
+
+def record_path(folder: Path, name: str) -> Path:
+    """A record named `name` in checkpoints (episodes, moves) is the file name.csv."""
+    return Path(folder) / f"{name}.csv"
 
 
 class RecordLog:
@@ -217,33 +250,36 @@ class RecordLog:
             self._file.close()
 
 
-# --- checkpoints off the training thread --------------------------------------------------
+# --- power-loss copies off the training thread -------------------------------------------
 
 
-class CheckpointWriter:
-    """Writes checkpoints on a thread of its own, one at a time and in order.
-
-    `submit` waits for the previous write (so at most one is in flight and files land in
-    order), then fsyncs the given record files and writes the NPZ atomically. An error in
-    the thread is raised by the next `submit` or `wait`.
-    """
+class CheckpointSyncer:
+    """Makes checkpoints survive a power loss, one at a time on a thread of its own: fsyncs
+    the given record files, then writes the checkpoint's bytes as SYNCED_CHECKPOINT
+    (fsync'd, renamed into place) and fsyncs the folder. `submit` never waits: it returns
+    False (nothing done) while a copy is in flight. An error in the thread is raised by the
+    next `submit` or `wait`."""
 
     def __init__(self) -> None:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
 
-    def submit(self, path: Path, arrays: Mapping[str, np.ndarray], sync: Sequence[int]) -> None:
+    def submit(self, folder: Path, data: bytes, sync: Sequence[int]) -> bool:
+        if self._thread is not None and self._thread.is_alive():
+            return False
         self.wait()
         self._thread = threading.Thread(
-            target=self._write, args=(path, arrays, tuple(sync)), name="checkpoint", daemon=True
+            target=self._write, args=(folder, data, tuple(sync)), name="sync", daemon=True
         )
         self._thread.start()
+        return True
 
-    def _write(self, path: Path, arrays: Mapping[str, np.ndarray], sync: tuple[int, ...]) -> None:
+    def _write(self, folder: Path, data: bytes, sync: tuple[int, ...]) -> None:
         try:
             for fd in sync:
                 os.fsync(fd)
-            write_npz(path, arrays)
+            write_atomic(folder / SYNCED_CHECKPOINT, data)
+            sync_folder(folder)
         except BaseException as exc:  # handed to the training thread
             self._error = exc
 
@@ -254,6 +290,29 @@ class CheckpointWriter:
         if self._error is not None:
             error, self._error = self._error, None
             raise error
+
+
+def last_checkpoint(folder: Path) -> tuple[Checkpoint, dict[str, Any], str | None]:
+    """The checkpoint to resume from, its config, and why the synced copy was taken (None
+    when checkpoint.npz was): checkpoint.npz unless it is unreadable or counts record rows
+    that are not there, and the synced copy is neither."""
+    folder = Path(folder)
+
+    def load(name: str) -> tuple[Checkpoint, dict[str, Any]]:
+        checkpoint, config = load_checkpoint(folder, name)
+        for key, rows in checkpoint.rows.items():
+            check_record_rows(record_path(folder, key), rows)
+        return checkpoint, config
+
+    try:
+        return (*load(CHECKPOINT), None)
+    except RunFolderError as exc:
+        if not (folder / SYNCED_CHECKPOINT).is_file():
+            raise
+        try:
+            return (*load(SYNCED_CHECKPOINT), str(exc))
+        except RunFolderError:
+            raise exc from None
 
 
 # --- the run folder ---------------------------------------------------------------------
@@ -277,11 +336,15 @@ class RunFolder:
         self.curve = LearningCurve()
         self.episodes: RecordLog | None = None
         self.action_logs: dict[str, RecordLog] = {}
-        self._writer = CheckpointWriter()
+        self.fallback: str | None = None  # why a resume took the synced copy, if it did
+        self._syncer = CheckpointSyncer()
+        self._synced_at = -float("inf")
         self.checkpoints = 0
-        self.checkpoint_s = 0.0  # training-thread time spent on checkpoints (waits included)
+        self.checkpoint_s = 0.0  # training-thread wall spent on checkpoints (waits included)
+        self.checkpoint_cpu_s = 0.0  # and its CPU time (what load on the machine leaves out)
         self._made_folder = False
         self._config_written = False  # config.json follows this process's first checkpoint
+        self._digest: str | None = None  # of the config as written then
 
     # opening ------------------------------------------------------------------------------
 
@@ -310,13 +373,14 @@ class RunFolder:
         lock = RunLock(folder)
         lock.acquire(what)
         try:
-            checkpoint, config = load_checkpoint(folder)
+            checkpoint, config, fallback = last_checkpoint(folder)
         except BaseException:
             lock.release()
             raise
         config.update(changes or {})
         run = cls(folder, config, checkpoint)
         run.lock = lock
+        run.fallback = fallback
         return run
 
     def begin(self) -> None:
@@ -324,7 +388,7 @@ class RunFolder:
         back to the checkpoint on a resume, and the learning curve rebuilt from it)."""
         clear_temporaries(self.folder)
         if self.resumed is None:
-            self.episodes = RecordLog(self.folder / EPISODES, EPISODE_FIELDS)
+            self.episodes = RecordLog(record_path(self.folder, "episodes"), EPISODE_FIELDS)
             return
         kept = self.resumed.rows.get("episodes", -1)
         if kept != self.resumed.loop.episodes:
@@ -332,13 +396,13 @@ class RunFolder:
                 f"{self.folder / CHECKPOINT}: counts {kept} episode rows for "
                 f"{self.resumed.loop.episodes} episodes"
             )
-        self.episodes = RecordLog(self.folder / EPISODES, EPISODE_FIELDS, kept)
-        for record in iter_episodes(self.folder / EPISODES):
+        self.episodes = RecordLog(record_path(self.folder, "episodes"), EPISODE_FIELDS, kept)
+        for record in iter_episodes(self.episodes.path):
             self.curve.add(record)
 
-    def action_log(self, name: str, file: str, header: Sequence[str]) -> RecordLog:
-        """A record with one row per real action (moves.csv), named `name` in checkpoints;
-        a resumed one is cut back to the checkpoint's real actions."""
+    def action_log(self, name: str, header: Sequence[str]) -> RecordLog:
+        """A record with one row per real action, name.csv (moves.csv), named `name` in
+        checkpoints; a resumed one is cut back to the checkpoint's real actions."""
         keep = None
         if self.resumed is not None:
             keep = self.resumed.rows.get(name)
@@ -346,7 +410,7 @@ class RunFolder:
                 raise RunFolderError(
                     f"{self.folder / CHECKPOINT}: {name} count does not match the loop"
                 )
-        log = RecordLog(self.folder / file, header, keep)
+        log = RecordLog(record_path(self.folder, name), header, keep)
         self.action_logs[name] = log
         return log
 
@@ -357,23 +421,43 @@ class RunFolder:
         self.episodes.append(episode_row(record))
         self.curve.add(record)
 
-    def checkpoint(self, agent: Agent, loop: LoopState) -> None:
+    def _logs(self) -> list[RecordLog]:
+        return [log for log in (self.episodes, *self.action_logs.values()) if log is not None]
+
+    def checkpoint(self, agent: Agent, loop: LoopState, final: bool = False) -> None:
         """Records to the OS, then the checkpoint that counts them (ended episodes only),
-        written by the writer thread; config.json follows this process's first one."""
-        t0 = time.perf_counter()
-        logs = [log for log in (self.episodes, *self.action_logs.values()) if log is not None]
+        in place when this returns; the synced copy at the process's first checkpoint (then
+        config.json) and every SYNC_SECONDS; a `final` one fsync'd itself."""
+        t0, c0 = time.perf_counter(), time.thread_time()
+        logs = self._logs()
         for log in logs:
             log.flush()
         rows = {"episodes": loop.episodes}
         rows.update({name: log.rows for name, log in self.action_logs.items()})
-        arrays = checkpoint_arrays(agent, loop, self.config, rows)
-        self._writer.submit(self.folder / CHECKPOINT, arrays, [log.fileno() for log in logs])
-        if not self._config_written:
-            self._writer.wait()
+        path, first = self.folder / CHECKPOINT, not self._config_written
+        if first:
+            self._digest = config_digest(self.config)
+        assert self._digest is not None
+        parts = npz_parts(checkpoint_arrays(agent, loop, self._digest, rows))
+        if final:
+            self._syncer.wait()
+            for log in logs:
+                os.fsync(log.fileno())
+            write_atomic(path, b"".join(parts))
+            sync_folder(self.folder)
+        else:
+            swap_in(path, parts)
+            if first or t0 - self._synced_at >= SYNC_SECONDS:
+                fds = [log.fileno() for log in logs]
+                if self._syncer.submit(self.folder, b"".join(parts), fds):
+                    self._synced_at = t0
+        if first:
+            self._syncer.wait()
             write_json(self.folder / CONFIG, self.config)
             self._config_written = True
         self.checkpoints += 1
         self.checkpoint_s += time.perf_counter() - t0
+        self.checkpoint_cpu_s += time.thread_time() - c0
 
     def attach(self, trainer: Trainer, every: int, seconds: float = 0.0) -> None:
         """Record every episode the trainer ends; checkpoint after every `every`-th ended
@@ -396,16 +480,15 @@ class RunFolder:
     # ending -------------------------------------------------------------------------------
 
     def finish(self, agent: Agent, loop: LoopState) -> None:
-        """The final checkpoint, waited for, then agent.npz (the hand-over to policy, render
-        and replay) and the records closed; `write_summary` comes last."""
-        self.checkpoint(agent, loop)
-        t0 = time.perf_counter()
-        self._writer.wait()
-        self.checkpoint_s += time.perf_counter() - t0
+        """The final checkpoint (durable: the synced copy goes), then agent.npz (the
+        hand-over to policy, render and replay) and the records closed; `write_summary`
+        comes last."""
+        self.checkpoint(agent, loop, final=True)
+        (self.folder / SYNCED_CHECKPOINT).unlink(missing_ok=True)
+        (self.folder / SPARE.format(name=CHECKPOINT)).unlink(missing_ok=True)
         save_agent(self.folder / AGENT, agent)
-        for log in (self.episodes, *self.action_logs.values()):
-            if log is not None:
-                log.close()
+        for log in self._logs():
+            log.close()
 
     def write_summary(self, summary: Mapping[str, Any]) -> None:
         write_json(self.folder / SUMMARY, summary)
@@ -414,11 +497,10 @@ class RunFolder:
         """Always: wait for a write in flight, close the records, release the lock (and
         remove the folder if this run made it and wrote nothing into it)."""
         try:
-            self._writer.wait()
+            self._syncer.wait()
         finally:
-            for log in (self.episodes, *self.action_logs.values()):
-                if log is not None:
-                    log.close()
+            for log in self._logs():
+                log.close()
             self.lock.release()
             if self._made_folder and self.folder.is_dir() and not any(self.folder.iterdir()):
                 self.folder.rmdir()

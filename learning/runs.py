@@ -4,6 +4,7 @@
     RUN_DIR/episodes.csv   one row per episode (EpisodeRecord fields)
     RUN_DIR/agent.npz      the agent's arrays (no pickle), plus `agent_name`
     RUN_DIR/checkpoint.npz agent arrays + loop state + record counts, in one file (resume)
+    RUN_DIR/checkpoint.synced.npz  while a run is unfinished: a recent one, fsync'd
     RUN_DIR/summary.json   the summary `minarm train --json` prints
 
 Every file is written to a temporary file in the same folder and moved into place, so a
@@ -19,16 +20,20 @@ NPZ member's header against the bytes the member holds, before numpy allocates a
 from __future__ import annotations
 
 import csv
+import ctypes
+import functools
 import hashlib
 import io
 import json
 import math
 import os
 import platform
+import struct
 import subprocess
 import tempfile
 import zipfile
-from collections.abc import Callable, Iterable, Iterator, Mapping
+import zlib
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -48,19 +53,24 @@ CONFIG, EPISODES, AGENT, CHECKPOINT, SUMMARY = (
     "checkpoint.npz",
     "summary.json",
 )
+SYNCED_CHECKPOINT = "checkpoint.synced.npz"  # a recent checkpoint made durable (power loss)
 CHECKPOINT_FORMAT = "minarm-checkpoint-1"
 # Config fields a resumed run may change; the rest identify the run a checkpoint belongs to.
 RESUMABLE_FIELDS = ("actions", "checkpoint_every", "checkpoint_seconds")
 # All NPZ members together may claim at most this many bytes (no learner state comes near).
 MAX_NPZ_BYTES = 1 << 31
 NPY_MAGIC, ZIP_MAGIC = b"\x93NUMPY", b"PK\x03\x04"
+Buffer = bytes | memoryview
 
 
 class RunFolderError(ValueError):
     """A run folder or file that is missing, foreign or damaged."""
 
 
-def write_atomic(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes, sync: bool = True) -> None:
+    """Temp file + rename: a reader, or a process killed mid-write, sees the old file or the
+    new one. `sync` fsyncs the data first, against power loss (a SIGKILL cannot lose what
+    the OS already holds)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -68,11 +78,79 @@ def write_atomic(path: Path, data: bytes) -> None:
             os.fchmod(f.fileno(), 0o644)  # mkstemp's 0600 would hide results from others
             f.write(data)
             f.flush()
-            os.fsync(f.fileno())
+            if sync:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def swap_in(path: Path, parts: Sequence[Buffer]) -> None:
+    """Put the bytes of `parts` in place of `path` in one step, as `write_atomic(sync=False)`
+    does, but re-using the file it replaces: they are written over a spare file (SPARE, made
+    when missing), which then trades names with `path` (renameat2 RENAME_EXCHANGE), so the
+    old file is the next spare. For a file replaced after every arm episode: no file made or
+    removed, and no flush (renaming over a file of unsynced data makes ext4 start writing it
+    back at once, auto_da_alloc), ~0.1 ms where write_atomic takes ~0.4 (more on a busy disk).
+    Unlike write_atomic's, a reader that keeps the file open across the next two swaps sees
+    it overwritten (an NPZ then fails its CRC checks, never mixes two versions). Without
+    renameat2 (or with no old file) it is write_atomic(sync=False)."""
+    spare = path.with_name(SPARE.format(name=path.name))
+    try:
+        fd = os.open(spare, os.O_WRONLY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        fd = os.open(spare, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
+        os.fchmod(fd, 0o644)  # as write_atomic's, whatever the umask
+    try:
+        size = os.pwritev(fd, parts, 0)
+        if size != sum(memoryview(b).nbytes for b in parts):
+            raise OSError(f"{spare}: short write ({size} bytes)")
+        if os.fstat(fd).st_size != size:
+            os.ftruncate(fd, size)
+    finally:
+        os.close(fd)
+    if not _exchange(spare, path):
+        os.replace(spare, path)
+
+
+SPARE = ".{name}.spare.tmp"  # `swap_in`'s spare file (a temporary: removed when stale)
+_AT_FDCWD, _RENAME_EXCHANGE = -100, 2  # <fcntl.h>, <linux/fs.h>
+
+
+@functools.cache
+def _renameat2() -> Any:
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):  # not Linux with glibc >= 2.28
+        return None
+    renameat2.argtypes = (
+        ctypes.c_int,
+        ctypes.c_char_p,
+        ctypes.c_int,
+        ctypes.c_char_p,
+        ctypes.c_uint,
+    )
+    renameat2.restype = ctypes.c_int
+    return renameat2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Trade the names of two files in one step; False where that cannot be done (either is
+    missing, no renameat2, a file system without RENAME_EXCHANGE)."""
+    renameat2 = _renameat2()
+    if renameat2 is None:
+        return False
+    return renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0
+
+
+def sync_folder(folder: Path) -> None:
+    """fsync a folder, so the renames into it survive a power loss."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -91,10 +169,59 @@ def read_json(path: Path) -> dict[str, Any]:
     return obj
 
 
-def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+_LOCAL = struct.Struct("<4s5H3L2H")  # zip local file header (APPNOTE 4.3.7)
+_CENTRAL = struct.Struct("<4s6H3L5H2L")  # central directory header (4.3.12)
+_END = struct.Struct("<4s4H2LH")  # end of central directory (4.3.16)
+_DOS_DATE = 33  # 1980-01-01, as np.savez writes
+_ZIP32_LIMIT = 1 << 32
+
+
+@functools.lru_cache(maxsize=512)
+def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> tuple[bytes, int]:
+    """A C-order .npy header and its CRC-32 (a checkpoint's members keep their shapes)."""
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    write_atomic(path, buf.getvalue())
+    descr = np.lib.format.dtype_to_descr(dtype)
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": descr, "fortran_order": False, "shape": shape}
+    )
+    return buf.getvalue(), zlib.crc32(buf.getvalue())
+
+
+def npz_parts(arrays: Mapping[str, np.ndarray]) -> list[Buffer]:
+    """The archive np.savez writes (stored .npy members; np.load and `read_npz` read it), as
+    buffers to write one after another, large arrays' own memory among them (not copies).
+    Built directly: a checkpoint follows every arm episode and holds ~30 small arrays, on
+    each of which np.savez spends ~25 us in Python (zipfile, npy headers); this, ~3 us."""
+    out: list[Buffer] = []
+    central: list[bytes] = []
+    offset = 0
+    for key, value in arrays.items():
+        a = np.asarray(value)
+        if a.dtype.hasobject:
+            raise ValueError(f"array {key!r} holds Python objects")
+        header, crc = _npy_header(a.dtype, a.shape)
+        big = a.nbytes > 4096 and a.flags.c_contiguous
+        body: Buffer = a.data.cast("B") if big else a.tobytes()
+        name = f"{key}.npy".encode()
+        n = len(header) + a.nbytes
+        if offset + n >= _ZIP32_LIMIT:
+            raise ValueError("arrays too large for one archive")
+        # version needed, flags, method (stored), time, date, CRC-32, sizes, name length
+        head = (20, 0, 0, 0, _DOS_DATE, zlib.crc32(body, crc), n, n, len(name))
+        out += (_LOCAL.pack(b"PK\x03\x04", *head, 0), name, header, body)
+        central.append(_CENTRAL.pack(b"PK\x01\x02", 20, *head, 0, 0, 0, 0, 0, offset) + name)
+        offset += _LOCAL.size + len(name) + n
+    directory = b"".join(central)
+    end = _END.pack(b"PK\x05\x06", 0, 0, len(central), len(central), len(directory), offset, 0)
+    return [*out, directory, end]
+
+
+def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    return b"".join(npz_parts(arrays))
+
+
+def write_npz(path: Path, arrays: Mapping[str, np.ndarray], sync: bool = True) -> None:
+    write_atomic(path, npz_bytes(arrays), sync)
 
 
 def _check_members(path: Path) -> None:
@@ -323,12 +450,12 @@ class Checkpoint:
 
 
 def checkpoint_arrays(
-    agent: Agent, loop: LoopState, config: Mapping[str, Any], rows: Mapping[str, int]
+    agent: Agent, loop: LoopState, digest: str, rows: Mapping[str, int]
 ) -> dict[str, np.ndarray]:
-    """What checkpoint.npz holds: fresh arrays, so another thread may write them."""
+    """What checkpoint.npz holds; `digest` is the run's `config_digest`."""
     arrays: dict[str, np.ndarray] = {
         "format": np.array(CHECKPOINT_FORMAT),
-        "config_digest": np.array(config_digest(config)),
+        "config_digest": np.array(digest),
         "agent_name": np.array(agent.name),
     }
     arrays.update({f"agent/{k}": v for k, v in agent.state_arrays().items()})
@@ -337,21 +464,12 @@ def checkpoint_arrays(
     return arrays
 
 
-def save_checkpoint(
-    path: Path,
-    agent: Agent,
-    loop: LoopState,
-    config: Mapping[str, Any],
-    rows: Mapping[str, int],
-) -> None:
-    write_npz(path, checkpoint_arrays(agent, loop, config, rows))
-
-
-def load_checkpoint(run_dir: Path) -> tuple[Checkpoint, dict[str, Any]]:
-    """The run folder's last checkpoint, checked to belong to its config."""
+def load_checkpoint(run_dir: Path, name: str = CHECKPOINT) -> tuple[Checkpoint, dict[str, Any]]:
+    """The run folder's last checkpoint (or the file `name`), checked to belong to its
+    config."""
     run_dir = Path(run_dir)
     config = read_config(run_dir, RUN_FIELDS)
-    path = run_dir / CHECKPOINT
+    path = run_dir / name
     arrays = read_npz(path)
 
     def text(key: str) -> str:

@@ -9,15 +9,21 @@ action and of peak RSS (targets: <= 1.3 and <= 1.3, >= 50k real actions/s). The 
 cost is also given as the slope between the two lengths, (T_1M - T_100k) / 900k, against
 T_100k / 100k.
 
-Arm (`--arm-actions`, default 100000; predictive, config A, default cadence): one run for
-the checkpoints' share of its wall time (the training thread's time in checkpoints, from
-the summary's `checkpoint_s`), then the same run SIGKILLed part way and resumed, checked
-bit for bit against the first (episodes.csv, moves.csv and the agent's arrays).
-`--per-episode` adds an arm run with `--checkpoint-seconds 0` (a checkpoint after every
-episode) for comparison.
+Arm (predictive, config A, seed 1, the default cadence: a checkpoint after every episode),
+at each length of `--arm-actions` (default 5000 and 10000, so that the share shows whether
+it grows with the run), `--arm-repeats` times, interleaved with the same run checkpointing
+only at its start and end (`--checkpoint-every 0`, the baseline). Per length, medians of:
+the checkpoints' share of the wall (the training thread's time in `RunFolder.checkpoint`,
+the first and final checkpoints included, over the training loop's wall; summary.json's
+`checkpoint_s / wall_s`), the same in CPU time (`checkpoint_cpu_s / train_cpu_s`, which a
+busy machine's preemptions leave out), and the wall's excess over the baseline's (which
+would also catch costs outside the checkpoint call, but is at the mercy of the load).
+Then the shortest run SIGKILLed part way (at a third of its actions or later) and resumed,
+checked bit for bit against an uninterrupted one (episodes.csv, moves.csv and the agent's
+arrays).
 
-    .venv/bin/python scripts/bench_runs.py [--quick] [--repeats N] [--arm-actions K]
-        [--per-episode] [--out FILE]
+    .venv/bin/python scripts/bench_runs.py [--quick] [--repeats N] [--arm-actions K,K]
+        [--arm-repeats N] [--skip-logic] [--out FILE]
 
 Prints one JSON document on stdout and a short table on stderr; /proc/loadavg is recorded
 before and after (timings are wall clock on whatever else the machine runs).
@@ -111,33 +117,72 @@ def _same_records(a: Path, b: Path) -> dict[str, bool]:
     }
 
 
-def arm_runs(actions: int, per_episode: bool, tmp: Path) -> dict[str, Any]:
-    args = [*ARM, "--actions", str(actions)]
-    summary, rss, _ = train([*args, "--out", "arm"], tmp)
-    out: dict[str, Any] = {
-        "real_actions": actions,
+def _arm_run(args: list[str], tmp: Path, out: str) -> dict[str, Any]:
+    summary, rss, _ = train([*args, "--out", out], tmp)
+    return {
         "wall_s": summary["wall_s"],
         "episodes": summary["episodes"],
         "checkpoints": summary["checkpoints"],
         "checkpoint_s": summary["checkpoint_s"],
         "checkpoint_share": summary["checkpoint_s"] / summary["wall_s"],
+        "checkpoint_cpu_share": summary["checkpoint_cpu_s"] / summary["train_cpu_s"],
+        "ms_per_checkpoint": 1e3 * summary["checkpoint_s"] / summary["checkpoints"],
         "peak_rss_mb": rss,
     }
-    print(f"arm {actions} actions: {summary['wall_s']:.1f} s", file=sys.stderr)
-    if per_episode:
-        each, _, _ = train([*args, "--checkpoint-seconds", "0", "--out", "arm-each"], tmp)
-        out["per_episode"] = {
-            "wall_s": each["wall_s"],
-            "checkpoints": each["checkpoints"],
-            "checkpoint_s": each["checkpoint_s"],
-            "checkpoint_share": each["checkpoint_s"] / each["wall_s"],
-            "wall_vs_default": each["wall_s"] / summary["wall_s"],
+
+
+def arm_lengths(lengths: list[int], repeats: int, tmp: Path) -> dict[str, Any]:
+    rows: dict[str, Any] = {}
+    per: dict[int, dict[str, list[dict[str, Any]]]] = {
+        k: {"every_episode": [], "baseline": []} for k in lengths
+    }
+    for rep in range(repeats):
+        for k in lengths:  # interleaved, so a load spike hits lengths and variants alike
+            args = [*ARM, "--actions", str(k)]
+            every = _arm_run(args, tmp, f"arm{k}-{rep}")
+            base = _arm_run([*args, "--checkpoint-every", "0"], tmp, f"arm{k}-{rep}-base")
+            per[k]["every_episode"].append(every)
+            per[k]["baseline"].append(base)
+            print(
+                f"arm {k} actions: {every['wall_s']:.1f} s, {every['checkpoints']} checkpoints "
+                f"{100 * every['checkpoint_share']:.2f} % of wall; baseline "
+                f"{base['wall_s']:.1f} s ({' '.join(loadavg())})",
+                file=sys.stderr,
+            )
+    for k, runs in per.items():
+        every, base = runs["every_episode"], runs["baseline"]
+        wall = statistics.median(r["wall_s"] for r in every)
+        base_wall = statistics.median(r["wall_s"] for r in base)
+        rows[str(k)] = {
+            "runs": runs,
+            "episodes": every[0]["episodes"],
+            "checkpoints": every[0]["checkpoints"],
+            "checkpoint_share_median": statistics.median(r["checkpoint_share"] for r in every),
+            "checkpoint_cpu_share_median": statistics.median(
+                r["checkpoint_cpu_share"] for r in every
+            ),
+            "ms_per_checkpoint_median": statistics.median(r["ms_per_checkpoint"] for r in every),
+            "wall_s_median": wall,
+            "baseline_wall_s_median": base_wall,
+            "wall_excess_over_baseline": wall / base_wall - 1,
+            "ms_per_real_action": 1e3 * wall / k,
         }
-    # The same run killed part way (after at least one periodic checkpoint), then resumed.
+    short, long = (rows[str(k)] for k in (min(lengths), max(lengths)))
+    return {
+        "lengths": rows,
+        "share_ratio_long_short": long["checkpoint_share_median"]
+        / short["checkpoint_share_median"],
+    }
+
+
+def arm_sigkill(actions: int, tmp: Path) -> dict[str, Any]:
+    """An uninterrupted run and the same run SIGKILLed part way and resumed, compared."""
     from learning.runs import RunFolderError, load_checkpoint
 
+    args = [*ARM, "--actions", str(actions)]
+    full = _arm_run(args, tmp, "full")
     proc = subprocess.Popen([*MINARM, *args, "--out", "killed"], cwd=tmp, stdout=subprocess.DEVNULL)
-    deadline = time.monotonic() + max(30.0, summary["wall_s"])
+    deadline = time.monotonic() + max(30.0, 2 * full["wall_s"])
     at_kill = 0
     while proc.poll() is None and time.monotonic() < deadline:
         try:
@@ -150,31 +195,36 @@ def arm_runs(actions: int, per_episode: bool, tmp: Path) -> dict[str, Any]:
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     resumed, _, _ = train(["--resume", "killed", "--json"], tmp)
-    out["sigkill"] = {
+    return {
+        "real_actions": actions,
         "killed": proc.returncode == -signal.SIGKILL,
         "checkpoint_real_actions_at_kill": at_kill,
         "resumed_real_actions": resumed["real_actions"],
-        "same_as_uninterrupted": _same_records(tmp / "arm", tmp / "killed"),
+        "same_as_uninterrupted": _same_records(tmp / "full", tmp / "killed"),
         "wall_ms_per_action_after_resume": resumed["wall_ms_per_action"],
     }
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="10k / 100k logic, 2000 arm actions")
+    parser.add_argument("--quick", action="store_true", help="10k / 100k logic, 500 / 1000 arm")
     parser.add_argument("--repeats", type=int, default=3, help="runs per logic length")
-    parser.add_argument("--arm-actions", type=int, help="arm run length (default 100000)")
-    parser.add_argument("--per-episode", action="store_true", help="also checkpoint every episode")
+    parser.add_argument(
+        "--arm-actions", help="arm run lengths, comma-separated (default 5000,10000)"
+    )
+    parser.add_argument("--arm-repeats", type=int, default=3, help="runs per arm length")
+    parser.add_argument("--skip-logic", action="store_true", help="the arm runs only")
     parser.add_argument("--out", type=Path, help="also write the JSON here")
     args = parser.parse_args(argv)
     lengths = [10_000, 100_000] if args.quick else [100_000, 1_000_000]
-    arm = args.arm_actions or (2000 if args.quick else 100_000)
+    default_arm = "500,1000" if args.quick else "5000,10000"
+    arm = sorted({int(k) for k in (args.arm_actions or default_arm).split(",")})
     t0 = time.perf_counter()
     before = loadavg()
     with tempfile.TemporaryDirectory(prefix="bench-runs-") as tmp:
-        logic = logic_runs(lengths, args.repeats, Path(tmp))
-        arm_result = arm_runs(arm, args.per_episode, Path(tmp))
+        logic = None if args.skip_logic else logic_runs(lengths, args.repeats, Path(tmp))
+        arm_result = arm_lengths(arm, args.arm_repeats, Path(tmp))
+        arm_result["sigkill"] = arm_sigkill(arm[0], Path(tmp))
     report = {
         "logic_sarsa": logic,
         "arm_predictive": arm_result,
@@ -194,22 +244,34 @@ def main(argv: list[str] | None = None) -> int:
 
         write_atomic(args.out, (text + "\n").encode())
     print(text)
-    for k, row in logic["lengths"].items():
+    if logic is not None:
+        for k, row in logic["lengths"].items():
+            print(
+                f"logic sarsa {int(k):>8d} actions: {row['real_actions_per_s']:9.0f} actions/s, "
+                f"{row['us_per_real_action']:6.2f} us/action, "
+                f"peak {row['peak_rss_mb_median']:.0f} MB",
+                file=sys.stderr,
+            )
         print(
-            f"logic sarsa {int(k):>8d} actions: {row['real_actions_per_s']:9.0f} actions/s, "
-            f"{row['us_per_real_action']:6.2f} us/action, peak {row['peak_rss_mb_median']:.0f} MB",
+            f"ratios long/short: cost per action {logic['cost_per_action_ratio']:.2f}, "
+            f"marginal slope {logic['marginal_slope_ratio']:.2f}, "
+            f"peak RSS {logic['peak_rss_ratio']:.2f}",
             file=sys.stderr,
         )
+    for k, row in arm_result["lengths"].items():
+        print(
+            f"arm {int(k):>6d} actions: {row['checkpoints']} checkpoints, "
+            f"{row['ms_per_checkpoint_median']:.2f} ms each, "
+            f"{100 * row['checkpoint_share_median']:.2f} % of wall "
+            f"({100 * row['checkpoint_cpu_share_median']:.2f} % of CPU); wall "
+            f"{100 * row['wall_excess_over_baseline']:+.2f} % over the baseline",
+            file=sys.stderr,
+        )
+    kill = arm_result["sigkill"]
     print(
-        f"ratios long/short: cost per action {logic['cost_per_action_ratio']:.2f}, "
-        f"marginal slope {logic['marginal_slope_ratio']:.2f}, "
-        f"peak RSS {logic['peak_rss_ratio']:.2f}",
-        file=sys.stderr,
-    )
-    print(
-        f"arm {arm} actions: {arm_result['wall_s']:.1f} s, checkpoints "
-        f"{100 * arm_result['checkpoint_share']:.2f} % of wall; SIGKILL resume "
-        f"{arm_result['sigkill']['same_as_uninterrupted']}",
+        f"share long/short {arm_result['share_ratio_long_short']:.2f}; SIGKILL at "
+        f"{kill['checkpoint_real_actions_at_kill']} of {kill['real_actions']}, resumed: "
+        f"{kill['same_as_uninterrupted']}",
         file=sys.stderr,
     )
     return 0

@@ -61,8 +61,8 @@ class Agent(ABC):
     """A learner for the checkerboard task; `params` are its (JSON-able) hyper-parameters.
 
     `ranges` names the interval of each numeric parameter that has one; the others must be
-    finite and >= 0. `state_arrays` returns fresh arrays: a checkpoint is written from
-    them on another thread while the agent goes on learning.
+    finite and >= 0. `state_arrays` returns arrays the agent never changes afterwards
+    (copies of its live tables), so a caller may keep them while it goes on learning.
     """
 
     name: ClassVar[str]

@@ -76,6 +76,7 @@ class PredictiveAgent(SarsaLambdaAgent):
         self.virtual_episodes = int(self.params["virtual_episodes"])
         self.virtual_rng = random.Random(f"{self.seed}:virtual")
         self.model: dict[int, dict[int, tuple[int, float, bool]]] = {}  # Q_s
+        self._stored_model: dict[str, np.ndarray] | None = None  # Q_s as arrays, until it changes
         self.virtual_steps = 0
 
     def begin_episode(self, state: State) -> None:
@@ -92,11 +93,11 @@ class PredictiveAgent(SarsaLambdaAgent):
     def observe(
         self, state: State, action: int, reward: float, next_state: State, done: bool
     ) -> None:
-        self.model.setdefault(self.index(state), {})[action] = (
-            self.index(next_state),
-            reward,
-            done,
-        )
+        known = self.model.setdefault(self.index(state), {})
+        entry = (self.index(next_state), reward, done)
+        if known.get(action) != entry:
+            known[action] = entry
+            self._stored_model = None
         if self.virtual_update != "max":
             super().observe(state, action, reward, next_state, done)
             return
@@ -187,13 +188,23 @@ class PredictiveAgent(SarsaLambdaAgent):
     # --- storage -------------------------------------------------------------------------
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        rows = [(s, a, y, r, d) for s, acts in self.model.items() for a, (y, r, d) in acts.items()]
+        # A checkpoint follows every arm episode, and once explored Q_s rarely changes:
+        # its arrays (read-only, so every caller may keep them) are rebuilt only when it does.
+        if self._stored_model is None:
+            rows = [
+                (s, a, y, r, d) for s, acts in self.model.items() for a, (y, r, d) in acts.items()
+            ]
+            self._stored_model = {
+                "model_sa": ints_array([(s, a) for s, a, *_ in rows], (-1, 2)),
+                "model_next": ints_array([row[2] for row in rows], (-1,)),
+                "model_reward": np.array([row[3] for row in rows], dtype=float),
+                "model_done": np.array([row[4] for row in rows], dtype=bool),
+            }
+            for a in self._stored_model.values():
+                a.flags.writeable = False
         arrays = {
             **super().state_arrays(),
-            "model_sa": ints_array([(s, a) for s, a, *_ in rows], (-1, 2)),
-            "model_next": ints_array([row[2] for row in rows], (-1,)),
-            "model_reward": np.array([row[3] for row in rows], dtype=float),
-            "model_done": np.array([row[4] for row in rows], dtype=bool),
+            **self._stored_model,
             "virtual_steps": np.array(self.virtual_steps, dtype=np.int64),
         }
         if self.virtual_update == "sarsa":
@@ -202,7 +213,7 @@ class PredictiveAgent(SarsaLambdaAgent):
 
     def load_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         super().load_arrays(arrays)
-        self.model = {}
+        self.model, self._stored_model = {}, None
         for s, a, r, y, d in require_transitions(
             arrays, "model_sa", self.board.n_states, self.q.n_actions
         ):

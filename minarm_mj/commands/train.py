@@ -3,11 +3,12 @@
 Defaults are the paper's: the simulated arm executes every real action (`--backend
 mujoco`), board and start are config A, the learner is `predictive`, K = 1000. The run
 folder gets, besides config, episodes, agent and summary: `moves.csv` (what the arm did on
-every real action, MuJoCo back end), `checkpoint.npz` (every `--checkpoint-every` episodes,
-on the arm by default every episode, and at exit) and the plots (learning curves; Q maps
-where the agent has a Q table). SIGINT, SIGTERM or SIGHUP ends the run after the real action
-in hand with a final checkpoint (exit 128 + the signal); `--resume RUN_DIR` goes on from the
-last checkpoint, so a SIGKILL loses at most the actions since then.
+every real action, MuJoCo back end), `checkpoint.npz` (on the arm after every episode, on the
+logic board after the first episode a second after the last checkpoint; and at exit) and the
+plots (learning curves; Q maps where the agent has a Q table). SIGINT, SIGTERM or SIGHUP ends
+the run after the real action in hand with a final checkpoint (exit 128 + the signal);
+`--resume RUN_DIR` goes on from the last checkpoint, so a SIGKILL loses at most the actions
+since then (on the arm: the episode in progress).
 
 This module is the command line only: options to a config (`new_config`: every option is
 checked here, before anything is written), the back end (`_make_env`), the progress bar
@@ -46,12 +47,13 @@ HELP = "Train a learner for K real actions (the simulated arm by default); write
 BACKENDS = ("mujoco", "logic")
 DEFAULT_AGENT = "predictive"
 DEFAULT_ACTIONS = 1000
-# A checkpoint after every episode that ends at least a second of wall after the last one:
-# a SIGKILL loses at most that second and the episode in hand. A checkpoint rewrites the
-# learner's arrays (128 kB for a Q table on config A); after every simulated-arm episode
-# (~20 ms) that cost ~25 % of the wall time, and a logic-board episode costs microseconds.
+# On the arm a checkpoint follows every episode, so a SIGKILL loses at most the episode in
+# progress: it writes the learner's arrays (~160 kB for predictive on config A) in about a
+# millisecond, a few per cent of an arm episode (scripts/bench_runs.py). A logic-board
+# episode takes microseconds, so there a checkpoint waits for an episode that ends at least a
+# second after the last one (a SIGKILL loses at most that second and the episode in hand).
 DEFAULT_CHECKPOINT_EVERY = 1
-DEFAULT_CHECKPOINT_SECONDS = 1.0
+DEFAULT_CHECKPOINT_SECONDS = {"mujoco": 0.0, "logic": 1.0}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 RUNS_DIR = Path("runs")
 CONFIG_A_TEXT = ",".join(map(str, CONFIG_A_START))
@@ -131,8 +133,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--checkpoint-seconds",
         type=float,
         metavar="S",
-        help=f"... that ends at least S s of wall after the last checkpoint "
-        f"(default {DEFAULT_CHECKPOINT_SECONDS:g}; 0: every N-th episode)",
+        help="... that ends at least S s of wall after the last checkpoint (default "
+        + ", ".join(f"{v:g} on {k}" for k, v in DEFAULT_CHECKPOINT_SECONDS.items())
+        + "; 0: every N-th episode)",
     )
     parser.add_argument(
         "--move-time", type=float, help="seconds per arm move (mujoco; default 1.0)"
@@ -312,13 +315,9 @@ def _open(args: argparse.Namespace) -> RunFolder:
         if not 0 <= args.checkpoint_seconds < float("inf"):
             raise UsageError("--checkpoint-seconds must be a finite number >= 0")
         changes["checkpoint_seconds"] = args.checkpoint_seconds
-    defaults = {
-        "checkpoint_every": DEFAULT_CHECKPOINT_EVERY,
-        "checkpoint_seconds": DEFAULT_CHECKPOINT_SECONDS,
-    }
     if args.resume is None:
         config, task = new_config(args)
-        config = {**config, **defaults, **changes}
+        config = {**config, **_cadence(config["backend"]), **changes}
         folder = args.out if args.out is not None else _fresh_folder()
         run = RunFolder.create(folder, config)
         if config["cost_table"] is not None:  # before config.json marks the folder a run
@@ -328,9 +327,22 @@ def _open(args: argparse.Namespace) -> RunFolder:
     if given:
         raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
     run = RunFolder.resume(args.resume, changes)
-    for key, value in defaults.items():  # runs written before the field existed
+    for key, value in _cadence(run.config["backend"]).items():  # runs from before the field
         run.config.setdefault(key, value)
+    if run.fallback is not None:
+        print(
+            f"minarm train: {run.fallback}; resuming from the last synced checkpoint "
+            f"({run.resumed.loop.real_actions} real actions)",
+            file=sys.stderr,
+        )
     return run
+
+
+def _cadence(backend: str) -> dict[str, Any]:
+    return {
+        "checkpoint_every": DEFAULT_CHECKPOINT_EVERY,
+        "checkpoint_seconds": DEFAULT_CHECKPOINT_SECONDS[backend],
+    }
 
 
 @contextmanager
@@ -446,10 +458,10 @@ def _trainer(run: RunFolder, env: Environment) -> Trainer:
 
 def _log_moves(run: RunFolder, trainer: Trainer) -> None:
     """moves.csv: one row per real action of the arm."""
-    from minarm_mj.moves import MOVES, header, move_row
+    from minarm_mj.moves import header, move_row
 
     arm: Any = trainer.env
-    log = run.action_log("moves", MOVES, header(arm.scene.kin.joint_names))
+    log = run.action_log("moves", header(arm.scene.kin.joint_names))  # moves.csv
 
     def append(t: Trainer) -> None:
         loop = t.loop
@@ -484,17 +496,19 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
     with _stop_on_signals(trainer) as caught:
         try:
             run.checkpoint(trainer.agent, trainer.loop)  # then config.json: see RunFolder
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             trainer.run(until)
         finally:
             close_bar()
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu_s = time.perf_counter() - t0, time.thread_time() - c0
     run.finish(trainer.agent, trainer.loop)
     result = run_summary(trainer, train_s)
     result.update(agent=trainer.agent.name, seed=config["seed"], backend=config["backend"])
     result["wall_ms_per_action"] = 1e3 * train_s / max(trainer.loop.real_actions - done_before, 1)
     result["checkpoints"] = run.checkpoints  # this process's, the final one included
     result["checkpoint_s"] = run.checkpoint_s  # what they cost the training thread
+    result["checkpoint_cpu_s"] = run.checkpoint_cpu_s  # ... in CPU time
+    result["train_cpu_s"] = train_cpu_s  # the training thread's CPU time in the loop
     if config["backend"] == "mujoco":
         result.update(_arm_summary(run.folder))
     result["plots"] = [] if args.no_plots else _plots(run, trainer.agent, q_before, board)

@@ -5,8 +5,8 @@
     backend = "logic"          # "logic" or "mujoco"; a list makes it a grid axis
     train_args = []            # extra `minarm train` arguments, passed on as they are
     plots = false              # per-run plots from train (`minarm report` draws the sweep's)
-    checkpoint_every = 0       # train's checkpoints every N episodes; 0: only at the end (a
-                               # killed run is rerun from scratch; periodic fsyncs cost ~4x)
+    checkpoint_every = 0       # train's --checkpoint-every N; 0 (default): at start and end
+                               # only, so a killed run is rerun from scratch
     cost = "eq9"               # task variants, each a grid axis when a list: "eq9",
                                # "arm-time" or a cost table "FILE.csv" (train's --cost-table)
     slip = 0.0                 # train's --slip P

@@ -193,3 +193,161 @@ def test_sighup_checkpoints_and_resume_reports_its_own_wall(tmp_path: Path, caps
     # ms per real action of this process's 20k actions (not all of them over one action)
     assert resumed["wall_ms_per_action"] < 0.5
     assert len(read_episodes(run / "episodes.csv")) >= resumed["episodes"]
+
+
+# --- checkpoints: in place after every episode, cheap, and a durable copy -------------------
+
+
+def test_an_episode_is_checkpointed_before_the_next_one_starts(tmp_path: Path) -> None:
+    """The guarantee on the arm: once an episode's checkpoint call returns (before the next
+    episode's first action), checkpoint.npz counts it and the records hold its rows."""
+    from learning.agents import make_agent
+    from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board
+    from learning.environment import LogicBoard
+    from learning.lifecycle import RunFolder, check_record_rows
+    from learning.training import Trainer
+
+    board = Board.from_spec(CONFIG_A_SPEC)
+    start = board.reset(board.index(*CONFIG_A_START))
+    agent = make_agent("sarsa", board, 0)
+    env = LogicBoard(board)
+    config = {
+        "backend": "logic",
+        "board": board.spec(),
+        "rows": board.rows,
+        "cols": board.cols,
+        "start": list(CONFIG_A_START),
+        "random_starts": False,
+        "agent": agent.name,
+        "agent_params": agent.params,
+        "seed": 0,
+        "actions": 400,
+        "v_b": env.v_b,
+    }
+    run = RunFolder.create(tmp_path / "run", config)
+    trainer = Trainer(env, agent, start=start, check_start=start)
+    seen: list[tuple[int, int]] = []
+
+    def on_disk(record: EpisodeRecord) -> None:  # after the run folder's own callbacks
+        if record.complete:
+            checkpoint, _ = load_checkpoint(run.folder)
+            check_record_rows(run.folder / "episodes.csv", checkpoint.rows["episodes"])
+            seen.append((checkpoint.loop.episodes, record.episode + 1))
+
+    try:
+        run.begin()
+        run.attach(trainer, every=1, seconds=0.0)
+        trainer.on_episode.append(on_disk)
+        run.checkpoint(agent, trainer.loop)
+        trainer.run(400)
+        run.finish(agent, trainer.loop)
+    finally:
+        run.close()
+    assert len(seen) > 20 and all(on == ended for on, ended in seen)
+
+
+def test_npz_parts_is_an_npz_file_with_right_crcs(tmp_path: Path) -> None:
+    import zipfile
+
+    import numpy as np
+
+    from learning.runs import npz_bytes, read_npz
+
+    arrays = {
+        "q": np.arange(4096.0).reshape(512, 8),  # large: written from its own memory
+        "text": np.array("café"),
+        "flag": np.array(True),
+        "empty": np.zeros((0, 2), dtype=np.int64),
+        "words": np.arange(5, dtype=np.uint64) << np.uint64(60),
+        "fortran": np.asfortranarray(np.arange(6).reshape(2, 3)),
+        "strided": np.arange(20)[::3],
+        "big_strided": np.arange(8192.0).reshape(64, 128)[:, ::2],
+    }
+    path = tmp_path / "a.npz"
+    path.write_bytes(npz_bytes(arrays))
+    with zipfile.ZipFile(path) as archive:
+        assert archive.testzip() is None  # every member's CRC-32 is right
+    back = read_npz(path)
+    assert back.keys() == arrays.keys()
+    for key, a in arrays.items():
+        assert back[key].dtype == a.dtype and back[key].shape == a.shape
+        assert np.array_equal(back[key], a), key
+    with np.load(path, allow_pickle=False) as npz:
+        assert np.array_equal(npz["q"], arrays["q"])
+
+
+def test_swap_in_trades_files_and_falls_back_to_a_rename(tmp_path: Path, monkeypatch) -> None:
+    import learning.runs as runs
+
+    path = tmp_path / "c.bin"
+    spare = tmp_path / ".c.bin.spare.tmp"
+    runs.swap_in(path, [b"one"])  # no old file: a plain rename
+    before = b"one"
+    for data in (b"two!", b"3", b"four"):
+        runs.swap_in(path, [data[:1], memoryview(data[1:])])
+        assert path.read_bytes() == data
+        if runs._renameat2() is not None:  # the old file is the next spare
+            assert spare.read_bytes() == before
+        before = data
+    monkeypatch.setattr(runs, "_renameat2", lambda: None)
+    runs.swap_in(path, [b"five"])
+    assert path.read_bytes() == b"five"
+    assert [p.name for p in tmp_path.iterdir()] == ["c.bin"]
+
+
+def _kill_after_a_checkpoint(run: Path, cwd: Path) -> None:
+    args = [*LOGIC, "--actions", "1000000000", "--checkpoint-seconds", "0", "--seed", "2"]
+    proc = _spawn([*args, "--out", str(run)], cwd)
+    try:
+        _wait_for_checkpoint(run, proc)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+
+
+def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys) -> None:
+    """A power loss can leave checkpoint.npz damaged, or counting record rows that never
+    reached the disk; the resume then goes on from checkpoint.synced.npz, bit for bit."""
+    import shutil
+
+    from learning.lifecycle import truncate_record
+    from learning.runs import SYNCED_CHECKPOINT
+    from learning.training import EPISODE_FIELDS
+
+    args = [*LOGIC, "--checkpoint-seconds", "0", "--seed", "2"]
+    assert train(capsys, *args, "--actions", "20000", "--out", str(tmp_path / "full"))[0] == 0
+    killed = tmp_path / "killed"
+    _kill_after_a_checkpoint(killed, tmp_path)
+    synced = load_checkpoint(killed, SYNCED_CHECKPOINT)[0]
+    assert load_checkpoint(killed)[0].loop.real_actions > synced.loop.real_actions
+    damaged, cut = tmp_path / "damaged", tmp_path / "cut"
+    shutil.copytree(killed, damaged)
+    shutil.copytree(killed, cut)
+    (damaged / "checkpoint.npz").write_bytes(b"")
+    header = ",".join(EPISODE_FIELDS) + "\n"
+    truncate_record(cut / "episodes.csv", header, synced.rows["episodes"])
+    for run, why in ((damaged, "not a valid NPZ"), (cut, "the checkpoint counted")):
+        code, out, err = train(capsys, "--resume", str(run), "--actions", "20000", "--json")
+        assert code == 0, err
+        assert why in err and "resuming from the last synced checkpoint" in err
+        assert json.loads(out)["real_actions"] == 20000
+        full = (tmp_path / "full" / "episodes.csv").read_bytes()
+        assert (run / "episodes.csv").read_bytes() == full
+        assert not (run / SYNCED_CHECKPOINT).exists()  # a finished run has no use for it
+
+
+def test_a_finished_run_leaves_no_copy_or_spare(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    args = [*LOGIC, "--actions", "3000", "--checkpoint-seconds", "0", "--out", str(run)]
+    assert train(capsys, *args)[0] == 0
+    names = {p.name for p in run.iterdir()}
+    assert names == {"config.json", "episodes.csv", "checkpoint.npz", "agent.npz", "summary.json"}
+
+
+def test_the_arm_checkpoints_every_episode_by_default(tmp_path: Path, capsys) -> None:
+    for backend, seconds in (("mujoco", 0.0), ("logic", 1.0)):
+        run = tmp_path / backend
+        args = ["--backend", backend, "--actions", "0", "--no-plots", "--out", str(run)]
+        assert train(capsys, *args)[0] == 0
+        config = json.loads((run / "config.json").read_text())
+        assert config["checkpoint_every"] == 1 and config["checkpoint_seconds"] == seconds
