@@ -218,8 +218,9 @@ def check_cost_table(cost: np.ndarray, board: Board, name: str = "cost table") -
 
 
 def parse_cost_table(text: str, board: Board, name: str = "cost table") -> np.ndarray:
-    """Plain CSV: n lines of n numbers, no header; line = from cell, column = to cell."""
-    lines = [line for line in text.splitlines() if line.strip()]
+    """Plain CSV: n lines of n comma-separated numbers, no header (blank lines skipped);
+    line = from cell, column = to cell. Errors name the line as the file numbers it."""
+    lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
     n = board.n_cells
     if len(lines) != n:
         raise CostTableError(
@@ -227,22 +228,24 @@ def parse_cost_table(text: str, board: Board, name: str = "cost table") -> np.nd
             f"board), got {len(lines)}"
         )
     rows = []
-    for i, line in enumerate(lines):
+    for number, line in lines:
         fields = [f.strip() for f in line.split(",")]
         if len(fields) != n:
-            raise CostTableError(f"{name}: line {i + 1} has {len(fields)} numbers, expected {n}")
+            raise CostTableError(
+                f"{name}: line {number} has {len(fields)} comma-separated numbers, expected {n}"
+            )
         try:
             rows.append([float(f) for f in fields])
         except ValueError:
             bad = next(f for f in fields if not _is_number(f))
-            raise CostTableError(f"{name}: line {i + 1}: {bad!r} is not a number") from None
+            raise CostTableError(f"{name}: line {number}: {bad!r} is not a number") from None
     return check_cost_table(np.array(rows), board, name)
 
 
 def read_cost_table(path: Path, board: Board) -> np.ndarray:
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's byte-order mark is no number
     except FileNotFoundError:
         raise CostTableError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:

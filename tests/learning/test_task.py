@@ -42,8 +42,10 @@ def test_csv_round_trip_is_bit_exact_and_ignores_the_diagonal(tmp_path: Path) ->
     ("text", "message"),
     [
         ("1,2\n3,4\n", "expected 4 lines"),
-        ("0,1,1,1\n1,0,1\n1,1,0,1\n1,1,1,0\n", "line 2 has 3 numbers, expected 4"),
+        ("0,1,1,1\n1,0,1\n1,1,0,1\n1,1,1,0\n", "line 2 has 3 comma-separated numbers, expected 4"),
         ("0,1,1,1\n1,0,x,1\n1,1,0,1\n1,1,1,0\n", "line 2: 'x' is not a number"),
+        ("0,1,1,1\n\n1,0,1,1\n1,1,0,1\n1,x,1,0\n", "line 5: 'x' is not a number"),  # as numbered
+        ("0;1;1;1\n1;0;1;1\n1;1;0;1\n1;1;1;0\n", "line 1 has 1 comma-separated numbers"),
         ("0,1,1,1\n1,0,inf,1\n1,1,0,1\n1,1,1,0\n", "entry (1, 2) is not finite"),
         ("0,1,1,1\n1,0,1,1\n1,1,0,1\n1,0,1,0\n", "entry (3, 1) must be positive"),
         ("0,1,1,1\n1,0,1,1\n1,1,0,-2\n1,1,1,0\n", "entry (2, 3) must be positive"),
@@ -53,6 +55,12 @@ def test_bad_tables_are_refused_in_one_line(text: str, message: str) -> None:
     with pytest.raises(CostTableError, match=re.escape(message)) as info:
         parse_cost_table(text, BOARD)
     assert "\n" not in str(info.value)
+
+
+def test_a_spreadsheets_byte_order_mark_is_read(tmp_path: Path) -> None:
+    path = tmp_path / "excel.csv"
+    path.write_text("0,1,1,1\n1,0,2,1\n1,1,0,1\n1,1,1,0\n", encoding="utf-8-sig")
+    assert read_cost_table(path, BOARD)[1, 2] == 2.0
 
 
 def test_missing_file_is_one_line(tmp_path: Path) -> None:
