@@ -66,6 +66,7 @@ from learning.value_iteration import SubsetSolution, solve_subsets
 COST_HYPOTHESES = ("constant", "squared_step", "abs_step", "landed_cell", "step", "move")
 TRANSITION_HYPOTHESES = ("lands_where_sent", "slips_to_neighbour", "slips_per_target", "per_target")
 FULL_BOARD_CELLS = 10  # solve over every colouring at once up to this many cells
+MAX_PLANS = 64  # plans kept for larger boards (one per root mask; the oldest goes first)
 WHITE, BLACK = 0, 1
 
 
@@ -240,6 +241,10 @@ class StructureAgent(Agent):
             and np.array_equal(before[1], self.landing_model)
         ):
             self._drop_plans()
+            # Plan now, in the agent's own time: the next act needs this plan, and so would a
+            # scorer asking for the greedy policy first (planning there went uncounted).
+            if next_state.black or self.board.n_cells <= FULL_BOARD_CELLS:
+                self.solution(next_state.black or state.black)
 
     # --- planning ------------------------------------------------------------------------
 
@@ -264,6 +269,8 @@ class StructureAgent(Agent):
         solved = solve_subsets(
             self.estimate[BLACK], self.estimate[WHITE], self.landing_model, targets
         )
+        if len(self._solutions) >= MAX_PLANS:  # random starts on a large board: bounded
+            del self._solutions[next(iter(self._solutions))]
         self._solutions[root] = solved
         return solved
 

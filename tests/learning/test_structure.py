@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -173,3 +175,28 @@ def test_an_exception_the_coarse_plan_avoids_is_tested_and_found() -> None:
     assert trainer.optimum == -17.5
     assert agent.hypotheses()["cost_black"] == "move" and agent.known[1, 0, 4]
     assert optimal_at(trainer.loop.flips, 100)
+
+
+def test_it_plans_within_observe_so_its_compute_counts_the_planning() -> None:
+    """A scorer asking for the greedy policy first must not be where the planning happens:
+    the training loop times observe as the agent's compute, not the check after it."""
+    agent = fresh()
+    version = agent.version
+    see(agent, START, 7, 7, 2.0)
+    assert agent.version > version and agent._solutions  # re-planned, inside observe
+    task = Task.make(BOARD, slip=0.05)
+    trainer = Trainer(LogicBoard(BOARD, task=task), fresh(), start=START, check_start=START)
+    t0 = time.perf_counter()
+    trainer.run(60)
+    wall = time.perf_counter() - t0
+    assert trainer.loop.compute_s > 0.5 * wall  # planning dominates, and is counted
+
+
+def test_plans_kept_for_a_large_board_are_bounded() -> None:
+    from learning.agents.structure import MAX_PLANS
+
+    board = Board(3, 4)  # above FULL_BOARD_CELLS: one plan per root mask
+    agent = fresh(board)
+    for mask in range(1, 3 * MAX_PLANS):
+        agent.greedy_action(State(0, (mask << 1) & ((1 << 12) - 2)))
+    assert len(agent._solutions) <= MAX_PLANS
