@@ -44,6 +44,7 @@ import numpy as np
 from learning.agents import Agent, make_agent
 from learning.agents.base import require_array
 from learning.board import Board, BoardSpecError
+from learning.task import COST_SOURCES, TABLE_FILE
 from learning.training import EPISODE_FIELDS, EpisodeRecord, LoopState
 
 CONFIG, EPISODES, AGENT, CHECKPOINT, SUMMARY = (
@@ -372,6 +373,13 @@ CONFIG_FIELDS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "v_b": (_number(False), "a finite number >= 0"),
     "move_time": (_number(True), "a finite number > 0"),
     "control_hz": (_number(True), "a finite number > 0"),
+    "cost": (lambda v: v in COST_SOURCES, f"one of {', '.join(COST_SOURCES)}"),
+    "slip": (lambda v: _number(False)(v) and v < 1, "a number in [0, 1)"),
+    "cost_table": (lambda v: v is None or v == TABLE_FILE, f"null or {TABLE_FILE!r}"),
+    "cost_table_sha256": (
+        lambda v: v is None or (isinstance(v, str) and len(v) == 64),
+        "null or a SHA-256 digest",
+    ),
 }
 AGENT_FIELDS = ("agent", "agent_params", "rows", "cols", "seed")  # what rebuilds the agent
 RUN_FIELDS = (*AGENT_FIELDS, "backend", "board", "start", "random_starts", "actions", "v_b")

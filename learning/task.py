@@ -276,17 +276,14 @@ def task_fields(task: Task) -> dict[str, object]:
 
 
 def task_from_config(config: Mapping[str, Any], board: Board, folder: Path) -> Task:
-    """The task a run config describes (runs from before task variants: eq. 9, no slip)."""
+    """The task a run config describes (runs from before task variants: eq. 9, no slip); its
+    fields as `learning.runs.check_config` checked them (`read_config`)."""
     source = config.get("cost", "eq9")
     slip = config.get("slip", 0.0)
-    if source not in COST_SOURCES:
-        raise CostTableError(f"{folder}: cost must be one of {', '.join(COST_SOURCES)}")
-    if isinstance(slip, bool) or not isinstance(slip, int | float):
-        raise CostTableError(f"{folder}: slip must be a number, got {slip!r}")
     cost = None
     if source != "eq9":
         if config.get("cost_table") != TABLE_FILE:
-            raise CostTableError(f"{folder}: cost_table must be {TABLE_FILE!r}")
+            raise CostTableError(f"{folder}: cost {source!r} needs cost_table {TABLE_FILE!r}")
         cost = read_cost_table(Path(folder) / TABLE_FILE, board)
         if table_digest(cost) != config.get("cost_table_sha256"):
             raise CostTableError(f"{Path(folder) / TABLE_FILE}: not the table this run used")

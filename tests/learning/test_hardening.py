@@ -125,6 +125,10 @@ def test_an_npz_header_claiming_a_huge_array_is_refused(tmp_path, capsys):
         ("agent_params", [1], "agent_params must be an object"),
         ("rows", 5, "rows 5 does not match the board"),
         ("start", [9, 9], "outside the 4x2 board"),
+        ("slip", 2, "config.json: slip must be a number in [0, 1), got 2"),
+        ("slip", "x", "config.json: slip must be a number in [0, 1)"),
+        ("cost", "foo", "config.json: cost must be one of eq9, table, arm-time"),
+        ("cost_table", "../../etc/passwd", "config.json: cost_table must be null or"),
     ],
 )
 def test_config_with_wrong_types_is_one_line_in_train_and_policy(
