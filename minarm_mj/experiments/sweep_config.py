@@ -269,11 +269,16 @@ def _backend(value: Any, key: str) -> str:
 
 
 def _cost(value: Any, key: str) -> str:
-    """ "eq9", "arm-time" or a cost table file (train checks the file itself)."""
+    """ "eq9", "arm-time" or a cost table file that exists (train checks what it holds
+    against each board: a missing one would fail every run of its cells)."""
     if not isinstance(value, str) or not (
         value in ("eq9", "arm-time") or value.lower().endswith(".csv")
     ):
         raise SweepConfigError(f'{key}: expected "eq9", "arm-time" or a FILE.csv, got {value!r}')
+    if value not in ("eq9", "arm-time") and not Path(value).is_file():
+        raise SweepConfigError(
+            f"{key}: {value}: no such file (paths are from where the sweep runs)"
+        )
     return value
 
 

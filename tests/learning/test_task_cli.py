@@ -113,7 +113,12 @@ def test_sweep_axes_for_cost_and_slip(table_file: tuple[Path, np.ndarray]) -> No
     argvs = [" ".join(train_argv(cell, 0)) for cell in varied.cells]
     assert "--cost arm-time" in argvs[2] and "--slip 0.05" in argvs[3]
     assert f"--cost-table {path}" in argvs[4] and "--slip" not in argvs[4]
-    for bad, message in (({"cost": "speed"}, "cost"), ({"slip": [0.1, 2]}, "slip.1.: must")):
+    bad_cases = (
+        ({"cost": "speed"}, "cost"),
+        ({"slip": [0.1, 2]}, "slip.1.: must"),
+        ({"cost": ["eq9", str(path) + ".gone.csv"]}, "cost.1.: .*no such file"),
+    )
+    for bad, message in bad_cases:
         with pytest.raises(ValueError, match=message):
             parse_plan({**base, **bad})
 
