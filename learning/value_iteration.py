@@ -180,7 +180,9 @@ def _layer_model(
 ) -> tuple[np.ndarray, np.ndarray]:
     """For the masks of one layer: K[m, p, a], the expected reward of sending the pointer from
     p to a plus the values of landings that leave the layer, and U[m, a, b], the probability
-    that a lands on b and stays in the layer (b white)."""
+    that a lands on b and stays in the layer (b white). A landing on a state of value -inf
+    (a policy being evaluated may never finish there) makes K -inf only where its chance is
+    not 0: a plain product would give 0 * -inf = nan, and nan reads as "never finishes"."""
     gain = np.broadcast_to(-white, (len(masks), *white.shape)).copy()  # (M, p, b)
     stays = np.ones((len(masks), white.shape[0]))  # b white in mask m
     for j, cell in enumerate(targets):
@@ -188,7 +190,11 @@ def _layer_model(
         after = values[cell, masks[has] ^ (1 << j)]
         gain[has, :, cell] = -black[None, :, cell] + after[:, None]
         stays[has, cell] = 0.0
-    return gain @ landing.T, landing[None, :, :] * stays[:, None, :]
+    doomed = np.isneginf(gain)
+    k_term = np.where(doomed, 0.0, gain) @ landing.T
+    if doomed.any():
+        k_term[doomed.astype(float) @ (landing.T > 0) > 0] = -np.inf
+    return k_term, landing[None, :, :] * stays[:, None, :]
 
 
 def _evaluate_layer(k_term: np.ndarray, u_term: np.ndarray, policy: np.ndarray) -> np.ndarray:

@@ -182,6 +182,25 @@ def test_evaluating_a_policy_that_can_loop_gives_minus_infinity_only_where_it_ca
     assert np.isclose(values[2, 1], (-0.8 - 0.2 * 9) / 0.8)
 
 
+def test_a_state_that_never_finishes_spoils_only_the_moves_that_can_reach_it() -> None:
+    """One layer up from a looping state, a move that cannot land there keeps its value
+    (0 * -inf must not turn into nan, which reads as never finishing)."""
+    board = Board(1, 3)  # cells 0 1 2 in a row; targets 1 (bit 0) and 2 (bit 1)
+    cost = board.sq_dist.astype(float)
+    policy = np.full((3, 4), -1)
+    policy[:, 1] = 1  # only cell 1 black: touch it
+    policy[0, 2], policy[1, 2], policy[2, 2] = 1, 0, 2  # only cell 2 black: 0 <-> 1, forever
+    policy[:, 3] = 2  # both black: cell 2 first, then 1
+    sure = np.eye(3)
+    values = evaluate_subsets(cost, 9.0, sure, (1, 2), policy)
+    assert values[0, 2] == -np.inf and values[0, 3] == -cost[0, 2] - cost[2, 1]
+    near = np.array([[1.0, 0.0, 0.0], [0.1, 0.9, 0.0], [0.0, 0.0, 1.0]])  # 1 slips onto 0
+    values = evaluate_subsets(cost, 9.0, near, (1, 2), policy)
+    assert values[0, 2] == -np.inf and np.isfinite(values[0, 3])
+    near[2] = [0.0, 0.1, 0.9]  # now sent to 2 it can land on 1, and then never finish
+    assert evaluate_subsets(cost, 9.0, near, (1, 2), policy)[0, 3] == -np.inf
+
+
 def test_cost_table_optimum_uses_the_table() -> None:
     board = Board.from_spec(CONFIG_A_SPEC)
     start = board.reset(board.index(*CONFIG_A_START))
