@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cache, cached_property
 from pathlib import Path
@@ -144,6 +144,12 @@ class Task:
             return action
         near = self.neighbours[action]
         return near[int(unit_draw(seed, step, 1) * len(near))] if near else action
+
+    def memo(self, key: Hashable, compute: Callable[[], Any]) -> Any:
+        """A solver's result for this task, computed once (a task never changes)."""
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
 
     def describe(self) -> dict[str, object]:
         """The task as JSON-able fields (the table itself goes to a CSV file)."""

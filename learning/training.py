@@ -152,19 +152,17 @@ def _task_optimum(task: Task, state: State) -> float:
     if task.deterministic and not task.white_detours_pay():
         return exact_optimal_return(task.board, state, task)
     if task.deterministic:
-        if "values" not in task._cache:
-            task._cache["values"] = value_iteration(task.board, task=task).values
-        return float(task._cache["values"][task.board.state_index(state)])
+        values = task.memo("values", lambda: value_iteration(task.board, task=task).values)
+        return float(values[task.board.state_index(state)])
     return _stochastic_solution(task, state.black).value(state)
 
 
 def _stochastic_solution(task: Task, black: int) -> SubsetSolution:
-    """The slipping task's optimum over the subsets of `black`, cached on the task."""
-    key = ("subsets", black)
-    if key not in task._cache:
-        targets = task.board.black_cells(black)
-        task._cache[key] = solve_subsets(task.cost, task.v_b, task.landing, targets)
-    return task._cache[key]
+    """The slipping task's optimum over the subsets of `black`, kept on the task."""
+    targets = task.board.black_cells(black)
+    return task.memo(
+        ("subsets", black), lambda: solve_subsets(task.cost, task.v_b, task.landing, targets)
+    )
 
 
 def _all_optima_of(
@@ -172,13 +170,17 @@ def _all_optima_of(
 ) -> tuple[tuple[State, ...], np.ndarray]:
     if task is None or task.is_default:
         return _all_optima(board.rows, board.cols, float(v_b if task is None else task.v_b))
-    if "all_optima" not in task._cache:
-        starts = valid_start_states(board)
-        task._cache["all_optima"] = (
-            tuple(starts),
-            np.array([_task_optimum(task, s) for s in starts]),
-        )
-    return task._cache["all_optima"]
+    return task.memo("all_optima", lambda: _task_optima(task))
+
+
+def _task_optima(task: Task) -> tuple[tuple[State, ...], np.ndarray]:
+    """Every valid start state's optimum; with slip from one solve over the whole board
+    (a solve per black mask did the same work 2**(n-1) times over)."""
+    starts = tuple(valid_start_states(task.board))
+    if task.deterministic:
+        return starts, np.array([_task_optimum(task, s) for s in starts])
+    full = _stochastic_solution(task, (1 << task.n_cells) - 1)
+    return starts, np.array([full.value(s) for s in starts])
 
 
 @cache

@@ -156,3 +156,24 @@ def test_slipping_task_is_scored_by_the_greedy_policy_s_expected_return() -> Non
     env = LogicBoard(BOARD, task=Task.make(BOARD, slip=0.05))
     trainer = Trainer(env, stochastic, start=START, check_start=START)  # type: ignore[arg-type]
     assert trainer.optimal_now and trainer.optimum < -7.0  # slips cost something
+
+
+def test_all_start_states_of_a_slipping_task_come_from_one_solve(monkeypatch) -> None:
+    """Protocol (b) on slip: one solve over the whole board holds every start state's
+    optimum (a solve per black mask did the same work 2**(n-1) times over)."""
+    import learning.training as training
+    from learning.task import Task
+    from learning.value_iteration import solve_subsets, value_iteration
+
+    solves = []
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        solves.append(args[3])
+        return solve_subsets(*args, **kwargs)
+
+    monkeypatch.setattr(training, "solve_subsets", counted)
+    board = Board(4, 2)
+    task = Task.make(board, slip=0.05)
+    oracle = Oracle(board, value_iteration(board, task=task).policy)
+    assert fraction_optimal(oracle, board, task.v_b, task) == 1.0  # type: ignore[arg-type]
+    assert len(solves) == 1
