@@ -7,11 +7,12 @@
     RUN_DIR/checkpoint.synced.npz  while a run is unfinished: a recent one, fsync'd
     RUN_DIR/summary.json   the summary `minarm train --json` prints
 
-Every file is written to a temporary file in the same folder and moved into place, so a
-reader never sees half a file; the records (episodes.csv and any per-action log) are
-append-only. The checkpoint is one file so that agent and loop can never come from
-different moments; records written after it are cut back to the row counts it stores when
-a run resumes (`learning.lifecycle` runs a folder from creation to its summary).
+Every file is written to a temporary file in the same folder and moved into place (or, for
+the checkpoint, swapped in: `swap_in`), so a reader never sees half a file; the records
+(episodes.csv and any per-action log) are append-only. The checkpoint is one file so that
+agent and loop can never come from different moments; records written after it are cut
+back to the row counts it stores when a run resumes (`learning.lifecycle` runs a folder
+from creation to its summary).
 
 Everything read back is checked before use: config.json field by field (`read_config`), an
 NPZ member's header against the bytes the member holds, before numpy allocates anything.
@@ -45,7 +46,7 @@ from learning.agents import Agent, make_agent
 from learning.agents.base import require_array
 from learning.board import Board, BoardSpecError
 from learning.task import COST_SOURCES, TABLE_FILE
-from learning.training import EPISODE_FIELDS, EpisodeRecord, LoopState
+from learning.training import EpisodeRecord, LoopState
 
 CONFIG, EPISODES, AGENT, CHECKPOINT, SUMMARY = (
     "config.json",
@@ -68,10 +69,9 @@ class RunFolderError(ValueError):
     """A run folder or file that is missing, foreign or damaged."""
 
 
-def write_atomic(path: Path, data: bytes, sync: bool = True) -> None:
+def write_atomic(path: Path, data: bytes) -> None:
     """Temp file + rename: a reader, or a process killed mid-write, sees the old file or the
-    new one. `sync` fsyncs the data first, against power loss (a SIGKILL cannot lose what
-    the OS already holds)."""
+    new one; fsync'd, so the new one also outlives a power loss."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -79,8 +79,7 @@ def write_atomic(path: Path, data: bytes, sync: bool = True) -> None:
             os.fchmod(f.fileno(), 0o644)  # mkstemp's 0600 would hide results from others
             f.write(data)
             f.flush()
-            if sync:
-                os.fsync(f.fileno())
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -88,15 +87,16 @@ def write_atomic(path: Path, data: bytes, sync: bool = True) -> None:
 
 
 def swap_in(path: Path, parts: Sequence[Buffer]) -> None:
-    """Put the bytes of `parts` in place of `path` in one step, as `write_atomic(sync=False)`
-    does, but re-using the file it replaces: they are written over a spare file (SPARE, made
-    when missing), which then trades names with `path` (renameat2 RENAME_EXCHANGE), so the
-    old file is the next spare. For a file replaced after every arm episode: no file made or
-    removed, and no flush (renaming over a file of unsynced data makes ext4 start writing it
-    back at once, auto_da_alloc), ~0.1 ms where write_atomic takes ~0.4 (more on a busy disk).
-    Unlike write_atomic's, a reader that keeps the file open across the next two swaps sees
-    it overwritten (an NPZ then fails its CRC checks, never mixes two versions). Without
-    renameat2 (or with no old file) it is write_atomic(sync=False)."""
+    """Put the bytes of `parts` in place of `path` in one step, like `write_atomic` but
+    without its fsync (a SIGKILL cannot lose what the OS holds), for a file replaced after
+    every arm episode. They are written over a spare file (SPARE, made when missing), which
+    then trades names with `path` (renameat2 RENAME_EXCHANGE), so the old file is the next
+    spare: no file is made or removed, and nothing is flushed (a rename over a file of
+    unsynced data makes ext4 start writing it back at once, auto_da_alloc). ~0.15 ms, where
+    a temp file and a rename took ~0.35 ms, more on a busy disk. Unlike write_atomic's, a
+    reader that keeps the file open across the next two swaps sees it overwritten (an NPZ
+    then fails its CRC checks, never mixes two versions). Without renameat2, or with no old
+    file, the spare is renamed into place."""
     spare = path.with_name(SPARE.format(name=path.name))
     try:
         fd = os.open(spare, os.O_WRONLY | os.O_CLOEXEC)
@@ -221,8 +221,8 @@ def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     return b"".join(npz_parts(arrays))
 
 
-def write_npz(path: Path, arrays: Mapping[str, np.ndarray], sync: bool = True) -> None:
-    write_atomic(path, npz_bytes(arrays), sync)
+def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    write_atomic(path, npz_bytes(arrays))
 
 
 def _check_members(path: Path) -> None:
@@ -295,14 +295,6 @@ def episode_row(r: EpisodeRecord) -> list[str]:
         str(r.start_black),
         str(int(r.complete)),
     ]
-
-
-def write_episodes(path: Path, records: Iterable[EpisodeRecord]) -> None:
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(EPISODE_FIELDS)
-    writer.writerows(episode_row(r) for r in records)
-    write_atomic(path, buf.getvalue().encode())
 
 
 def iter_episodes(path: Path) -> Iterator[EpisodeRecord]:

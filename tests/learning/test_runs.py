@@ -8,18 +8,19 @@ import pytest
 
 from learning.agents import make_agent
 from learning.board import CONFIG_A_SPEC, Board
+from learning.lifecycle import RecordLog
 from learning.runs import (
     AGENT,
     CONFIG,
     RunFolderError,
+    episode_row,
     load_agent,
     read_episodes,
     read_npz,
     save_agent,
-    write_episodes,
     write_json,
 )
-from learning.training import EpisodeRecord
+from learning.training import EPISODE_FIELDS, EpisodeRecord
 
 BOARD = Board.from_spec(CONFIG_A_SPEC)
 
@@ -47,7 +48,10 @@ def test_episodes_round_trip(tmp_path: Path) -> None:
         EpisodeRecord(0, 5, 5, -17.0, 1.25, 1.5, 6, 153, True),
         EpisodeRecord(1, 7, 2, -3.0, 0.5, 0.25, 6, 153, False),
     ]
-    write_episodes(tmp_path / "e.csv", records)
+    log = RecordLog(tmp_path / "e.csv", EPISODE_FIELDS)
+    for record in records:
+        log.append(episode_row(record))
+    log.close()
     assert read_episodes(tmp_path / "e.csv") == records
 
 
