@@ -21,8 +21,8 @@ are `learning.runs`'; this module decides when what is written, so that:
   then every SYNC_SECONDS, off the training thread (`CheckpointSyncer`: records fsync'd,
   then the copy written, fsync'd and renamed, then the folder fsync'd); the final
   checkpoint is fsync'd itself and the copy removed. A resume takes checkpoint.npz or,
-  where it is unreadable or counts record rows that are not there (a power loss can
-  leave either), the synced copy (`last_checkpoint`).
+  where it is unreadable, counts record rows that are not there or is older than the
+  synced copy (a power loss can leave any of these), the synced copy (`last_checkpoint`).
 - a run is resumable from its first moment: a process's first checkpoint comes before it
   writes config.json (which marks the folder as holding a run, and records what a resume
   changed), so a checkpoint and the config it belongs to never disagree.
@@ -294,8 +294,9 @@ class CheckpointSyncer:
 
 def last_checkpoint(folder: Path) -> tuple[Checkpoint, dict[str, Any], str | None]:
     """The checkpoint to resume from, its config, and why the synced copy was taken (None
-    when checkpoint.npz was): checkpoint.npz unless it is unreadable or counts record rows
-    that are not there, and the synced copy is neither."""
+    when checkpoint.npz was). checkpoint.npz is never older than the synced copy, unless a
+    power loss undid its last writes, which can also leave it unreadable or counting record
+    rows that are not there: the synced copy is taken then, if it is none of these."""
     folder = Path(folder)
 
     def load(name: str) -> tuple[Checkpoint, dict[str, Any]]:
@@ -304,15 +305,26 @@ def last_checkpoint(folder: Path) -> tuple[Checkpoint, dict[str, Any], str | Non
             check_record_rows(record_path(folder, key), rows)
         return checkpoint, config
 
+    primary: tuple[Checkpoint, dict[str, Any]] | None = None
     try:
-        return (*load(CHECKPOINT), None)
+        primary = load(CHECKPOINT)
     except RunFolderError as exc:
-        if not (folder / SYNCED_CHECKPOINT).is_file():
-            raise
+        error = exc
+    if (folder / SYNCED_CHECKPOINT).is_file():
         try:
-            return (*load(SYNCED_CHECKPOINT), str(exc))
+            synced = load(SYNCED_CHECKPOINT)
         except RunFolderError:
-            raise exc from None
+            synced = None
+        if synced is not None and primary is None:
+            return (*synced, str(error))
+        if synced is not None and primary is not None:
+            done, kept = primary[0].loop.real_actions, synced[0].loop.real_actions
+            if kept > done:
+                why = f"{folder / CHECKPOINT}: older than the synced copy ({done} real actions)"
+                return (*synced, why)
+    if primary is None:
+        raise error
+    return (*primary, None)
 
 
 # --- the run folder ---------------------------------------------------------------------

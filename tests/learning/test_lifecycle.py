@@ -320,13 +320,18 @@ def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys)
     _kill_after_a_checkpoint(killed, tmp_path)
     synced = load_checkpoint(killed, SYNCED_CHECKPOINT)[0]
     assert load_checkpoint(killed)[0].loop.real_actions > synced.loop.real_actions
-    damaged, cut = tmp_path / "damaged", tmp_path / "cut"
-    shutil.copytree(killed, damaged)
-    shutil.copytree(killed, cut)
+    damaged, cut, older = tmp_path / "damaged", tmp_path / "cut", tmp_path / "older"
+    for run in (damaged, cut, older):
+        shutil.copytree(killed, run)
     (damaged / "checkpoint.npz").write_bytes(b"")
     header = ",".join(EPISODE_FIELDS) + "\n"
     truncate_record(cut / "episodes.csv", header, synced.rows["episodes"])
-    for run, why in ((damaged, "not a valid NPZ"), (cut, "the checkpoint counted")):
+    # the two files traded: checkpoint.npz older than the synced copy (its last writes undone)
+    (older / "checkpoint.npz").rename(older / "newer")
+    (older / SYNCED_CHECKPOINT).rename(older / "checkpoint.npz")
+    (older / "newer").rename(older / SYNCED_CHECKPOINT)
+    cases = ((damaged, "not a valid NPZ"), (cut, "the checkpoint counted"), (older, "older than"))
+    for run, why in cases:
         code, out, err = train(capsys, "--resume", str(run), "--actions", "20000", "--json")
         assert code == 0, err
         assert why in err and "resuming from the last synced checkpoint" in err
