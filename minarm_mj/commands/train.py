@@ -414,7 +414,7 @@ def _progress(run: RunFolder, trainer: Trainer, until: int) -> Callable[[], None
     return bar.close
 
 
-def _plots(run: RunFolder, agent: Agent, q_before: Any, board: Board) -> list[str]:
+def _plots(run: RunFolder, agent: Agent, board: Board) -> list[str]:
     from learning.plots import indexes_figure, q_figure, save_figure
 
     written = []
@@ -429,9 +429,11 @@ def _plots(run: RunFolder, agent: Agent, q_before: Any, board: Board) -> list[st
             mu=([p.mu_n_s for p in points], [p.mu_l_t for p in points]),
         )
         written.append(save_figure(fig, run.folder / "learning_curves.png").name)
-    after = agent.q_matrix()
-    if q_before is not None and after is not None:
-        for name, q in (("q_before.png", q_before), ("q_after.png", after)):
+    config = run.config  # the Q table before learning: a fresh agent's, from the same seed
+    fresh = make_agent(config["agent"], board, config["seed"], **config["agent_params"])
+    before, after = fresh.q_matrix(), agent.q_matrix()
+    if before is not None and after is not None:
+        for name, q in (("q_before.png", before), ("q_after.png", after)):
             when = name[2:-4]
             fig = q_figure(q, f"Q function {when} learning ({agent.name})", board.n_cells)
             written.append(save_figure(fig, run.folder / name).name)
@@ -484,9 +486,6 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
     board = Board.from_spec(config["board"])
     step = 0 if run.resumed is None else run.resumed.loop.real_actions
     trainer = _trainer(run, _make_env(config, board, run.folder, step))
-    q_before = make_agent(
-        config["agent"], board, config["seed"], **config["agent_params"]
-    ).q_matrix()
     run.begin()
     run.attach(trainer, config["checkpoint_every"], config["checkpoint_seconds"])
     if config["backend"] == "mujoco":
@@ -511,7 +510,7 @@ def _train(args: argparse.Namespace, run: RunFolder, started: float) -> int:
     result["train_cpu_s"] = train_cpu_s  # the training thread's CPU time in the loop
     if config["backend"] == "mujoco":
         result.update(_arm_summary(run.folder))
-    result["plots"] = [] if args.no_plots else _plots(run, trainer.agent, q_before, board)
+    result["plots"] = [] if args.no_plots else _plots(run, trainer.agent, board)
     result["run_dir"] = str(run.folder)
     result["total_wall_s"] = time.perf_counter() - started
     result["interrupted"] = bool(caught)
