@@ -34,6 +34,7 @@ WIRE_KINDS: dict[str, Kind] = {
     "drop_rx": Kind(0.0),  # ignore the request
     "drop_tx": Kind(0.0),  # execute, but lose a reply (of a multi-packet reply: one of them)
     "dup_tx": Kind(0.0),  # send a reply twice
+    "stale_tx": Kind(0.0),  # the previous reply once more, just before this one (a late copy)
     "delay_tx": Kind(0.15, "s"),  # send a reply this late (past the host's timeout)
     "garbage": Kind(0.0),  # a burst of random bytes (zeros included) before a reply
     "blackout": Kind(5, "packets"),  # lose the replies to this many consecutive packets

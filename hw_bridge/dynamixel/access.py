@@ -4,28 +4,41 @@ errors that name the servo and the cause, a port that reopens when it comes back
 The SDK's PortHandler is kept, with two changes that a lab wants on real adapters too: the
 port is opened exclusively (a second program on the bus corrupts both) with the open errors
 named as SerialBridge names them (dialout group, busy, missing), and a read that finds no
-byte waits on the descriptor for up to half a millisecond instead of spinning (the SDK polls
-with timeout 0, which holds a CPU core and, in one process, starves an emulator thread).
+byte sleeps on the descriptor until one comes or the packet is due, instead of spinning
+(the SDK polls with timeout 0, which holds a CPU core and, in one process, starves an
+emulator thread of the interpreter lock).
 Requests go out through the SDK (`readTx`, `writeTxOnly`, `syncReadTx`, GroupSyncWrite);
-status packets come in through the SDK's `rxPacket`, and are taken only from the servo
-asked and only with the length the request implies. The SDK's readRx/readTxRx check the id
-alone and slice the data out of whatever packet came: a status delayed from an earlier
-request (a servo that answers late, after the host timed out and asked again) then passes
-for the answer, its CRC bytes read as data. Reading the status per servo also keeps the
-ERROR byte (the alert bit of a hardware error), which GroupSyncRead throws away.
+status packets come in through the SDK's `rxPacket` (header, length, checksum or CRC), and
+are taken only from the servo asked and only with the length the request implies. The
+SDK's readRx/readTxRx/ping/reboot check the id alone and slice the data out of whatever
+packet came. Reading the status per servo also keeps the ERROR byte (the alert bit of a
+hardware error), which GroupSyncRead throws away.
 
-A late answer to the very same request cannot be told apart by its bytes (the protocol
-has no sequence number), so after every failed attempt the reads change shape: they ask
-for up to SHAPES - 1 bytes more than needed, and a status of the length asked for is the
-answer to this request and no earlier one still on its way.
+Status packets carry no sequence number: one that comes late (a servo that answered after
+the host had timed out and asked again), twice, or after the SDK flushed the input before
+the next request is byte for byte a plausible answer to that request. All that tells
+statuses apart is their servo id and length, the *signature*; `Ledger` keeps the
+signatures that may still arrive from requests already finished with: those given up on
+(the last UNANSWERED_KEPT) and the previous answered request's (a duplicate comes before
+the next request's answer: a bus answers in order). A read asks for a window of the control
+table (the registers wanted and up to SHAPES - 1 neighbouring bytes) whose signature none
+of those has, so a status of the length asked for is this request's. A write's or a ping's
+status has a fixed length; where an earlier request may still send that signature, the
+status is not believed and the register (or the model number) is read back instead.
+Protocol 1.0 has no instruction byte in a status: our own instruction heard back on a
+half-duplex line would parse as one (its instruction code as the ERROR byte), so a packet
+equal to the one just sent is an echo and skipped.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import select
+import termios
 import time
-from collections.abc import Callable, Sequence
+from collections import deque
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -34,6 +47,9 @@ from dynamixel_sdk import (
     BROADCAST_ID,
     COMM_SUCCESS,
     INST_PING,
+    INST_REBOOT,
+    LATENCY_TIMER,
+    MAX_ID,
     GroupSyncWrite,
     PacketHandler,
     PortHandler,
@@ -61,12 +77,29 @@ from hw_bridge.errors import (
 from hw_bridge.transport import _open_error
 
 T = TypeVar("T")
-WAIT_S = 0.0005  # a read with nothing there waits this long for the first byte
-SHAPES = 8  # read lengths in turn after failures (a late answer is then of another length)
+MAX_WAIT_S = 0.1  # the longest a read with nothing there sleeps on the descriptor
+LATENCY_TIMER_MS = float(LATENCY_TIMER)  # the SDK's: FTDI's default latency timer
+PATIENCE_S = 2.0  # a call keeps trying this long before it names a servo not answering
+CALLS_KEPT = 8  # calls whose missing statuses may still come (see Ledger)
+SHAPES = CALLS_KEPT + 2  # read lengths to choose from: one is always free (see Ledger)
+UNCONFIRMED = -9100  # (not an SDK result) a status not believed, and the read-back disagreed
+Signature = tuple[int, int]  # a status packet's servo id and data length
+# a port that went away: the SDK's flush before each request fails with termios.error (EIO)
+PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 
 
 class _Port(PortHandler):
-    """PortHandler, opened exclusively, waiting on the descriptor instead of spinning."""
+    """PortHandler, opened exclusively, waiting on the descriptor instead of spinning; it
+    remembers the last packet it sent (to know our own echo)."""
+
+    sent = b""
+    latency_timer = LATENCY_TIMER_MS
+
+    def setPacketTimeout(self, packet_length: int) -> None:
+        """The SDK's rule (bytes at the baud + two latency timers + 2 ms) with this
+        adapter's latency timer instead of the SDK's fixed 16 ms."""
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + 2 * self.latency_timer + 2
 
     def setupPort(self, cflag_baud: int) -> bool:
         if self.is_open:
@@ -89,9 +122,71 @@ class _Port(PortHandler):
     def readPort(self, length: int) -> bytes:
         data = self.ser.read(length)
         if not data:
-            select.select([self.ser.fileno()], [], [], WAIT_S)
+            # sleep on the descriptor until a byte comes or the packet's time is up (the
+            # SDK's loop checks the timeout after each empty read)
+            left = (self.packet_timeout - self.getTimeSinceStart()) / 1e3
+            select.select([self.ser.fileno()], [], [], min(max(left, 0.0), MAX_WAIT_S))
             data = self.ser.read(length)
         return data
+
+    def writePort(self, packet: Sequence[int]) -> int:
+        self.sent = bytes(packet)
+        return self.ser.write(self.sent)
+
+
+class Ledger:
+    """The signatures of status packets that may still arrive for earlier requests, so that
+    none is taken for a later request's answer.
+
+    A *call* (one read, write, group read or ping, with all its tries) may take a late
+    status of one of its own tries: that answers the same question. It must not take one
+    of an earlier call's. Kept are the statuses given up on by the last CALLS_KEPT calls
+    that gave up on any (a timeout, a damaged packet: such a status may still come, late,
+    once or twice), and those of the previous call's last transaction, until this call has
+    taken an answer (a duplicate travels ahead of the answer to the next request: a bus
+    answers in order). A call asks one data length of all its servos in all its tries, so
+    at most CALLS_KEPT + 1 lengths are forbidden for any servo, and among SHAPES lengths one
+    is always free."""
+
+    def __init__(self) -> None:
+        self._foreign: deque[frozenset[Signature]] = deque(maxlen=CALLS_KEPT)
+        self._previous: frozenset[Signature] = frozenset()  # the last call's last statuses
+        self._last: frozenset[Signature] = frozenset()  # this call's last transaction's
+        self._missing: set[Signature] = set()  # this call's statuses given up on
+        self._depth = 0
+
+    @contextlib.contextmanager
+    def call(self) -> Iterator[None]:
+        """One call (calls made inside it belong to it)."""
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+            if not self._depth:
+                if self._missing:
+                    self._foreign.append(frozenset(self._missing))
+                    self._missing = set()
+                self._previous, self._last = self._last, frozenset()
+
+    def ambiguous(self, signature: Signature) -> bool:
+        """Could an earlier call's status have this signature?"""
+        return signature in self._previous or any(signature in f for f in self._foreign)
+
+    def window(self, ids: Sequence[int], length: int) -> int:
+        """The shortest read length >= `length` whose status none of `ids` may still send
+        for an earlier call."""
+        for span in range(length, length + SHAPES):
+            if not any(self.ambiguous((i, span)) for i in ids):
+                return span
+        raise AssertionError("more lengths kept than SHAPES allows")  # pragma: no cover
+
+    def finished(self, expected: Collection[Signature], taken: Collection[Signature]) -> None:
+        """A transaction that expected these statuses ended, having taken those."""
+        self._missing |= set(expected) - set(taken)
+        self._last = frozenset(expected)
+        if taken:
+            self._previous = frozenset()  # a duplicate of it would have come before
 
 
 @dataclass
@@ -100,7 +195,9 @@ class BusCounters:
     retries: int = 0
     lost_status: int = 0
     damaged_status: int = 0
-    stale_status: int = 0
+    stale_status: int = 0  # statuses skipped: another servo's, another length, a late one
+    unconfirmed: int = 0  # fixed-length statuses not believed, whose read-back disagreed
+    echoes: int = 0  # our own packets heard back (Protocol 1.0 on a half-duplex line)
     reopens: int = 0
     tx_bytes: int = 0  # instruction packets' bytes (stuffing aside)
     rx_bytes: int = 0  # status packets' bytes expected
@@ -118,7 +215,9 @@ class BusAccess:
         *,
         retries: int = 4,
         recoveries: int = 3,
+        patience: float = PATIENCE_S,
         reconnect_timeout: float = 2.0,
+        latency_timer: float = LATENCY_TIMER_MS,
         log: list[dict[str, Any]] | None = None,
     ) -> None:
         self.path = port
@@ -127,14 +226,16 @@ class BusAccess:
         self.labels = labels
         self.retries = retries
         self.recoveries = recoveries
+        self.patience = patience
+        self.latency_timer = latency_timer
         self.reconnect_timeout = reconnect_timeout
         self.log = [] if log is None else log  # recoveries, for the replay log
         self.ph = PacketHandler(float(protocol))
         self.counters = BusCounters()
+        self.ledger = Ledger()  # survives a reopen: a late status may come to the new port
         self._port: _Port | None = None
         self._status_bytes = 11 if protocol == 2 else 6  # a status packet without data
-        self._table_size = (X_TABLE if protocol == 2 else RX_TABLE).size
-        self._shape = 0  # advanced by every failed attempt
+        self._table = X_TABLE if protocol == 2 else RX_TABLE
 
     def label(self, servo_id: int) -> str:
         return self.labels.get(servo_id, f"servo {servo_id}")
@@ -144,12 +245,13 @@ class BusAccess:
     def open(self) -> None:
         port = _Port(self.path)
         port.baudrate = self.baud
+        port.latency_timer = self.latency_timer
         port.openPort()  # raises the transport's named errors
         self._port = port
 
     def close(self) -> None:
         if self._port is not None and self._port.is_open:
-            with contextlib.suppress(serial.SerialException, OSError):
+            with contextlib.suppress(*PORT_ERRORS):
                 self._port.closePort()
         self._port = None
 
@@ -184,7 +286,7 @@ class BusAccess:
             self._port.is_using = False
         try:
             return call()
-        except (serial.SerialException, OSError) as exc:
+        except PORT_ERRORS as exc:
             self._reopen(exc)
             return call()
 
@@ -213,34 +315,41 @@ class BusAccess:
         return False
 
     def _recovering(self, call: Callable[[], T]) -> T:
-        """A call whose retries all failed is made again on a reopened port, a few times:
-        longer outages (a hung adapter, a burst of noise) than one call's retries cover."""
-        for attempt in range(self.recoveries):
-            try:
-                return call()
-            except ServoNotAnswering as exc:
-                self.log.append(
-                    {"t": time.time(), "event": "recover", "cause": type(exc).__name__,
-                     "detail": str(exc), "attempt": attempt}
-                )  # fmt: skip
-                self._reopen(exc)
-        return call()
+        """One call: tries that all failed are made again on a reopened port, until at
+        least `recoveries` reopens and `patience` seconds have passed (a hung adapter, a
+        burst of noise, a loaded host whose kernel holds the bytes back for a while)."""
+        start = time.monotonic()
+        with self.ledger.call():
+            for attempt in itertools.count():
+                try:
+                    return call()
+                except ServoNotAnswering as exc:
+                    if attempt >= self.recoveries and time.monotonic() - start >= self.patience:
+                        raise
+                    self.log.append(
+                        {"t": time.time(), "event": "recover", "cause": type(exc).__name__,
+                         "detail": str(exc), "attempt": attempt}
+                    )  # fmt: skip
+                    self._reopen(exc)
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def _hardware_error(self, servo_id: int) -> None:
         reg = X_TABLE["hardware_error_status"]
-        value, result, _ = self._sdk(lambda: self.ph.read1ByteTxRx(self.port, servo_id, reg.addr))
-        what = error_names(HW_NAMES, value) if result == COMM_SUCCESS else "an unread"
+        what = "an unread"
+        for _ in range(self.retries + 1):
+            data, result, _ = self._sdk(lambda: self._read_once(servo_id, reg.addr, reg.size))
+            if result == COMM_SUCCESS:
+                what = error_names(HW_NAMES, data[0])
+                break
         raise ServoFault(
             f"{self.label(servo_id)} reports a hardware error ({what}): the servo shut its "
             "torque off; remove the cause, then reboot it (minarm replay clears it with "
             "clear_fault) or power-cycle it"
         )
 
-    def _extra(self, addr: int, length: int) -> int:
-        """Bytes to read beyond `length` now (the request's shape, see the module doc)."""
-        return min(self._shape, max(0, self._table_size - addr - length))
-
     def _retry(self, servo_id: int, what: str, attempt: Callable[[], tuple[T, int, int]]) -> T:
+        refused = 0  # the ERROR of an unconfirmed write: the servo's reason, most likely
+        unconfirmed = 0
         for n in range(self.retries + 1):
             self.counters.transactions += 1
             if n:
@@ -248,60 +357,141 @@ class BusAccess:
             value, result, error = self._sdk(attempt)
             if result == COMM_SUCCESS and not self._check(servo_id, error, what):
                 return value
-            self._shape = (self._shape + 1) % SHAPES
-            if result != COMM_SUCCESS:
+            if result == UNCONFIRMED:
+                self.counters.unconfirmed += 1
+                unconfirmed += 1
+                refused = error or refused
+            elif result != COMM_SUCCESS:
                 self.counters.lost_status += 1
+        if refused:
+            self._check(servo_id, refused, what)  # raises the servo's own refusal, if one
+        if unconfirmed == self.retries + 1:
+            raise BusError(f"{self.label(servo_id)}: {what} did not take after {unconfirmed} tries")
         raise ServoNotAnswering(
             f"{self.label(servo_id)} stopped answering ({what}: no valid status packet after "
             f"{self.retries + 1} tries at {self.baud} baud)"
         )
 
+    # ---- one status --------------------------------------------------------------------------
+
+    def _status(self, servo_id: int, length: int) -> tuple[bytes, int, int]:
+        """The status packet of `servo_id` carrying `length` data bytes (others skipped):
+        (data, result, error), within the timeout the request set on the port."""
+        port = self.port
+        # Protocol 2.0: LEN = INST + ERR + data + CRC; 1.0: LEN = ERR + data + CHK
+        expected = length + (4 if self.protocol == 2 else 2)
+        at_len, at_err = (5, 8) if self.protocol == 2 else (3, 4)
+        while True:
+            packet, result = (
+                self.ph.rxPacket(port, False) if self.protocol == 2 else self.ph.rxPacket(port)
+            )
+            if result != COMM_SUCCESS:
+                return b"", result, 0
+            if self.protocol == 1 and bytes(packet) == port.sent:
+                self.counters.echoes += 1  # our own instruction, heard back
+                continue
+            size = packet[at_len] | (packet[at_len + 1] << 8 if self.protocol == 2 else 0)
+            if packet[at_err - 4 if self.protocol == 2 else 2] == servo_id and size == expected:
+                return bytes(packet[at_err + 1 : at_err + 1 + length]), result, packet[at_err]
+            self.counters.stale_status += 1  # another servo's, or a late answer: not ours
+
+    def _window(self, ids: Sequence[int], addr: int, length: int) -> tuple[int, int]:
+        """(start, span) of a read that holds [addr, addr + length) and whose status no
+        earlier request can send (see Ledger)."""
+        span = self.ledger.window(ids, length)
+        return min(addr, self._table.size - span), span
+
+    def _read_once(self, servo_id: int, addr: int, length: int) -> tuple[bytes, int, int]:
+        """One READ; (data, result, error), the error unchecked."""
+        start, span = self._window([servo_id], addr, length)
+        self.counters.tx_bytes += 14 if self.protocol == 2 else 8
+        self.counters.rx_bytes += self._status_bytes + span
+        result = self.ph.readTx(self.port, servo_id, start, span)
+        if result != COMM_SUCCESS:
+            return b"", result, 0
+        data, result, error = self._status(servo_id, span)
+        signature = (servo_id, span)
+        self.ledger.finished([signature], [signature] if result == COMM_SUCCESS else [])
+        return data[addr - start : addr - start + length], result, error
+
+    def _fixed_status(
+        self, servo_id: int, length: int, send: Callable[[], int]
+    ) -> tuple[bytes, int, int, bool]:
+        """Send a request whose status has a fixed `length` and take that status: (data,
+        result, error, sure); not sure when an earlier request may still send one alike."""
+        signature = (servo_id, length)
+        sure = not self.ledger.ambiguous(signature)
+        result = send()
+        if result != COMM_SUCCESS:
+            return b"", result, 0, sure
+        self.port.setPacketTimeout(self._status_bytes + length)
+        data, result, error = self._status(servo_id, length)
+        self.ledger.finished([signature], [signature] if result == COMM_SUCCESS else [])
+        return data, result, error, sure
+
     # ---- calls -----------------------------------------------------------------------------------
 
-    def ping(self, servo_id: int) -> int | None:
-        """Model number, or None when nothing answers every try. (Not the SDK's ping: it
-        takes any status of that id for the answer and, on Protocol 1.0, fails with an
-        IndexError on a short one.)"""
-        for _ in range(self.retries + 1):
-            self.counters.transactions += 1
-            self.counters.tx_bytes += 10 if self.protocol == 2 else 6
-            data, result, _ = self._sdk(lambda: self._ping_once(servo_id))
-            if result == COMM_SUCCESS:
-                self.counters.rx_bytes += self._status_bytes + 3 if self.protocol == 2 else 6
-                if self.protocol == 2:
-                    return int.from_bytes(data[:2], "little")
-                return self.read_int(servo_id, 0, 2)  # Protocol 1.0: the model number register
-            self._shape = (self._shape + 1) % SHAPES
-        return None
-
-    def _ping_once(self, servo_id: int) -> tuple[bytes, int, int]:
+    def ping(self, servo_id: int, *, patient: bool = False) -> int | None:
+        """Model number, or None when nothing answers `retries` + 1 tries (`patient`: nor
+        for `patience` seconds; a servo that must be there). Not the SDK's ping: it takes
+        any status of that id for the answer and, on Protocol 1.0, fails with an
+        IndexError on a short one."""
+        length = 3 if self.protocol == 2 else 0  # model number and firmware; 1.0: nothing
         packet = [0] * (10 if self.protocol == 2 else 6)
         if self.protocol == 2:
             packet[4:8] = [servo_id, 3, 0, INST_PING]
         else:
             packet[2:5] = [servo_id, 2, INST_PING]
-        result = self.ph.txPacket(self.port, packet)
-        if result != COMM_SUCCESS:
-            return b"", result, 0
-        self.port.setPacketTimeout(self._status_bytes + 3)
-        return self._status(servo_id, 3 if self.protocol == 2 else 0)
+
+        def send() -> int:
+            self.counters.transactions += 1
+            self.counters.tx_bytes += len(packet)
+            self.counters.rx_bytes += self._status_bytes + length
+            return self.ph.txPacket(self.port, list(packet))
+
+        start = time.monotonic()
+        with self.ledger.call():
+            for n in itertools.count():
+                if n > self.retries and (not patient or time.monotonic() - start > self.patience):
+                    return None
+                data, result, _, sure = self._sdk(
+                    lambda: self._fixed_status(servo_id, length, send)
+                )
+                if result != COMM_SUCCESS:
+                    continue
+                if self.protocol == 2 and sure:
+                    return int.from_bytes(data[:2], "little")
+                # Protocol 1.0's ping carries no model number, and an unsure answer may be
+                # an earlier request's: the model number register answers for the servo
+                try:
+                    return self.read_int(servo_id, 0, 2)
+                except ServoNotAnswering:
+                    return None
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def broadcast_ping(self) -> dict[int, int]:
+        """Protocol 2.0: model number by id of every servo that answers one broadcast PING
+        (the SDK's), each confirmed by reading its model number register."""
+        found: dict[int, int] = {}
+        with self.ledger.call():
+            for _ in range(self.retries + 1):
+                self.counters.transactions += 1
+                data, result = self._sdk(lambda: self.ph.broadcastPing(self.port))
+                self.ledger.finished([(i, 3) for i in range(MAX_ID + 1)], [(i, 3) for i in data])
+                if result == COMM_SUCCESS:
+                    found = {i: model for i, (model, _fw) in data.items()}
+                    break
+            return {i: self.read_int(i, 0, 2) for i in found}
 
     def read(self, servo_id: int, addr: int, length: int) -> bytes:
         return self._recovering(lambda: self._read(servo_id, addr, length))
 
     def _read(self, servo_id: int, addr: int, length: int) -> bytes:
-        self.counters.tx_bytes += 14 if self.protocol == 2 else 8
-        self.counters.rx_bytes += self._status_bytes + length
-
-        def attempt() -> tuple[bytes, int, int]:
-            asked = length + self._extra(addr, length)
-            result = self.ph.readTx(self.port, servo_id, addr, asked)
-            if result != COMM_SUCCESS:
-                return b"", result, 0
-            data, result, error = self._status(servo_id, asked)
-            return data[:length], result, error
-
-        return self._retry(servo_id, f"read {length} bytes at {addr}", attempt)
+        return self._retry(
+            servo_id,
+            f"read {length} bytes at {addr}",
+            lambda: self._read_once(servo_id, addr, length),
+        )
 
     def read_int(self, servo_id: int, addr: int, length: int, signed: bool = False) -> int:
         return int.from_bytes(self.read(servo_id, addr, length), "little", signed=signed)
@@ -310,16 +500,20 @@ class BusAccess:
         self._recovering(lambda: self._write(servo_id, addr, data))
 
     def _write(self, servo_id: int, addr: int, data: bytes) -> None:
-        self.counters.tx_bytes += (12 if self.protocol == 2 else 7) + len(data)
-        self.counters.rx_bytes += self._status_bytes
+        def send() -> int:
+            self.counters.tx_bytes += (12 if self.protocol == 2 else 7) + len(data)
+            self.counters.rx_bytes += self._status_bytes
+            return self.ph.writeTxOnly(self.port, servo_id, addr, len(data), list(data))
 
-        def attempt() -> tuple[None, int, int]:
-            result = self.ph.writeTxOnly(self.port, servo_id, addr, len(data), list(data))
-            if result != COMM_SUCCESS:
-                return None, result, 0
-            self.port.setPacketTimeout(self._status_bytes)
-            _, result, error = self._status(servo_id, 0)
-            return None, result, error
+        def attempt() -> tuple[bytes | None, int, int]:
+            _, result, error, sure = self._fixed_status(servo_id, 0, send)
+            if sure or result != COMM_SUCCESS:
+                return None, result, error
+            # this status may be an earlier write's: the register says whether ours took
+            back, read, now = self._read_once(servo_id, addr, len(data))
+            if read != COMM_SUCCESS:
+                return None, read, 0
+            return (back, COMM_SUCCESS, now) if back == data else (back, UNCONFIRMED, error)
 
         self._retry(servo_id, f"write {len(data)} bytes at {addr}", attempt)
 
@@ -348,8 +542,6 @@ class BusAccess:
         return self._recovering(lambda: self._sync_read(ids, addr, length))
 
     def _sync_read(self, ids: Sequence[int], addr: int, length: int) -> dict[int, bytes]:
-        self.counters.tx_bytes += 14 + len(ids)
-        self.counters.rx_bytes += len(ids) * (self._status_bytes + length)
         failed = ids[0]
         for n in range(self.retries + 1):
             self.counters.transactions += 1
@@ -359,7 +551,6 @@ class BusAccess:
             if isinstance(out, dict):
                 return out
             failed = out
-            self._shape = (self._shape + 1) % SHAPES
         raise ServoNotAnswering(
             f"{self.label(failed)} stopped answering (sync read of {length} bytes at {addr}: "
             f"no valid status packet after {self.retries + 1} tries at {self.baud} baud)"
@@ -367,44 +558,50 @@ class BusAccess:
 
     def _sync_read_once(self, ids: Sequence[int], addr: int, length: int) -> dict[int, bytes] | int:
         """The data by servo, or the first servo whose status did not come."""
-        port = self.port
-        asked = length + self._extra(addr, length)
-        result = self.ph.syncReadTx(port, addr, asked, list(ids), len(ids), False)
+        start, span = self._window(ids, addr, length)
+        self.counters.tx_bytes += 14 + len(ids)
+        self.counters.rx_bytes += len(ids) * (self._status_bytes + span)
+        result = self.ph.syncReadTx(self.port, start, span, list(ids), len(ids), False)
         if result != COMM_SUCCESS:
             return ids[0]
+        statuses: dict[int, tuple[bytes, int]] = {}
+        for servo_id in ids:
+            data, result, error = self._status(servo_id, span)
+            if result != COMM_SUCCESS:
+                break
+            statuses[servo_id] = (data, error)
+        self.ledger.finished([(i, span) for i in ids], [(i, span) for i in statuses])
         out: dict[int, bytes] = {}
         for servo_id in ids:
-            data, result, error = self._status(servo_id, asked)
-            if result != COMM_SUCCESS:
+            if servo_id not in statuses:
                 self.counters.lost_status += 1
                 return servo_id
+            data, error = statuses[servo_id]
             if self._check(servo_id, error, f"sync read at {addr}"):
                 self.counters.damaged_status += 1
                 return servo_id
-            out[servo_id] = bytes(data[:length])
+            out[servo_id] = data[addr - start : addr - start + length]
         return out
 
-    def _status(self, servo_id: int, length: int) -> tuple[bytes, int, int]:
-        """The status packet of `servo_id` carrying `length` data bytes (others skipped):
-        (data, result, error), within the timeout the request set on the port."""
-        port = self.port
-        # Protocol 2.0: LEN = INST + ERR + data + CRC; 1.0: LEN = ERR + data + CHK
-        expected = length + (4 if self.protocol == 2 else 2)
-        at_len, at_err = (5, 8) if self.protocol == 2 else (3, 4)
-        while True:
-            packet, result = (
-                self.ph.rxPacket(port, False) if self.protocol == 2 else self.ph.rxPacket(port)
-            )
-            if result != COMM_SUCCESS:
-                return b"", result, 0
-            size = packet[at_len] | (packet[at_len + 1] << 8 if self.protocol == 2 else 0)
-            if packet[at_err - 4 if self.protocol == 2 else 2] == servo_id and size == expected:
-                return bytes(packet[at_err + 1 : at_err + 1 + length]), result, packet[at_err]
-            self.counters.stale_status += 1  # another servo's, or a late answer: not ours
-
     def reboot(self, servo_id: int) -> None:
-        def attempt() -> tuple[None, int, int]:
-            result, error = self.ph.reboot(self.port, servo_id)
-            return None, result, error & 0x7F  # the alert is what the reboot clears
+        """Protocol 2.0's REBOOT (not the SDK's, which takes any status of the id)."""
+        packet = [0, 0, 0, 0, servo_id, 3, 0, INST_REBOOT, 0, 0]
+        reg = X_TABLE["hardware_error_status"]
 
-        self._retry(servo_id, "reboot", attempt)
+        def send() -> int:
+            return self.ph.txPacket(self.port, list(packet))
+
+        def attempt() -> tuple[bytes | None, int, int]:
+            _, result, error, sure = self._fixed_status(servo_id, 0, send)
+            error &= 0x7F  # the alert is what the reboot clears
+            if sure or result != COMM_SUCCESS:
+                return None, result, error
+            # perhaps an earlier request's status: a rebooted servo has no hardware error
+            back, read, now = self._read_once(servo_id, reg.addr, reg.size)
+            if read != COMM_SUCCESS:
+                return None, read, 0
+            cleared = not now & ERR2_ALERT and back == b"\x00"
+            return (back, COMM_SUCCESS, now) if cleared else (back, UNCONFIRMED, error)
+
+        with self.ledger.call():
+            self._retry(servo_id, "reboot", attempt)

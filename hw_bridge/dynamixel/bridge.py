@@ -80,7 +80,6 @@ class _Move:
     q_urad: np.ndarray  # the plan's exact target (the next move plans from it)
     duration_ms: int
     started: float  # monotonic time of the goal write
-    retries: int  # the bus's failed attempts before this move began
 
 
 def _int(data: bytes, signed: bool = False) -> int:
@@ -177,6 +176,13 @@ class DynamixelBridge:
         self.access.close()
         self.access.open()
         found = {i: self.access.ping(i) for i in self.ids}
+        for i in [i for i in self.ids if found[i] is None]:
+            # the bus file says it is there: look again, patiently (a loaded host can hold
+            # statuses back for a while); past one that stays silent, once more each
+            found[i] = self.access.ping(i, patient=True)
+            if found[i] is None:
+                found.update({k: self.access.ping(k) for k in self.ids if found[k] is None})
+                break
         missing = [j for j in self.joints if found[j.servo_id] is None]
         if len(missing) == len(self.joints):
             raise ServoMissing(
@@ -422,7 +428,7 @@ class DynamixelBridge:
             self._write_goals(ticks, plan.duration_ms, origin)
             self._ticks = ticks
             self._pending = _Move(
-                target_id, ticks, origin, plan.q_urad, plan.duration_ms, time.monotonic(), before
+                target_id, ticks, origin, plan.q_urad, plan.duration_ms, time.monotonic()
             )
             self._goal_urad = plan.q_urad.astype(np.int64)
             self._last_target = target_id
@@ -434,9 +440,8 @@ class DynamixelBridge:
 
     def _poll_done(self) -> bool:
         """One look at the servos' Moving registers; once none moves, a full read (goal,
-        motion, position), and after any failed attempt in this move a second one that must
-        agree: a status delayed from an earlier read can fool one read, not two alike. A
-        goal found not taken is sent again. True once the move has finished."""
+        motion, position). A goal found not taken is sent again. True once the move has
+        finished. (No status of an earlier request is ever taken for a read's: BusAccess.)"""
         p = self._pending
         assert p is not None
         elapsed = time.monotonic() - p.started
@@ -447,12 +452,7 @@ class DynamixelBridge:
         light = self.access.group_read(self.ids, moving.addr, 1)
         if any(d[0] for d in light.values()) and not late:
             return False
-        first = self._full_read()
-        # a late status can only exist after a failed attempt: then a second read must agree
-        doubt = self.access.counters.retries != p.retries
-        if doubt and first != self._full_read():
-            return False  # still settling, or a late status in one of the reads
-        goal, motion, pose, extra = first
+        goal, motion, pose, extra = self._full_read()
         lost = {i: t for i, t in p.ticks.items() if goal[i] != t}
         if lost:  # a write that a servo never took: send it again, wait again
             self._write_goals(lost, p.duration_ms, p.origin)

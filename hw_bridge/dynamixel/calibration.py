@@ -19,8 +19,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from dynamixel_sdk import COMM_SUCCESS
-
 from hw_bridge.bridge import ArmConfig
 from hw_bridge.dynamixel.access import BusAccess
 from hw_bridge.dynamixel.bus_file import BusFile, JointServo
@@ -31,6 +29,7 @@ JOG_MIN_RAD = 0.03  # a jog moves its joint at least this far (about 2 degrees)
 JOG_MAX_RAD = 1.0  # and at most this far (a jog, not a swing)
 STILL_TICKS = 3  # the other servos may read this much apart (hands shake)
 CONFIRM_TICKS = 3  # the second home pose agrees with the first to this
+RESCANS = 2  # a count of servos that is not the model's is looked at again this often
 
 
 class CalibrationError(BusError):
@@ -53,11 +52,7 @@ def scan(access: BusAccess, protocol: int, max_id: int) -> dict[int, ServoModel]
     """Every servo on the bus: a broadcast ping (2.0) or a ping per id up to max_id (1.0)."""
     found: dict[int, int] = {}
     if protocol == 2:
-        for _ in range(access.retries + 1):
-            data, result = access.ph.broadcastPing(access.port)
-            if result == COMM_SUCCESS:
-                found = {i: model for i, (model, _fw) in data.items()}
-                break
+        found = access.broadcast_ping()
     else:
         for servo_id in range(max_id + 1):
             model = access.ping(servo_id)
@@ -105,6 +100,10 @@ def calibrate(
     """Find the servos, then home pose + one jog per joint + home again (module doc)."""
     protocol = access.protocol
     models = scan(access, protocol, max_id)
+    for _ in range(RESCANS):  # a loaded host can hold statuses back for a while
+        if len(models) == config.n:
+            break
+        models = scan(access, protocol, max_id)
     if len(models) != config.n:
         ids = ", ".join(map(str, models)) or "none"
         raise CalibrationError(

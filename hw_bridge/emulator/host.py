@@ -47,6 +47,7 @@ HOST_KINDS = frozenset(
         "drop_rx",
         "drop_tx",
         "dup_tx",
+        "stale_tx",
         "delay_tx",
         "garbage",
         "corrupt_tx",
@@ -203,6 +204,7 @@ class PtyDevice:
         self._wire_free = 0.0
         self._rx_queue: deque[tuple[float, bytes, list[Fault]]] = deque()
         self._blackout = 0
+        self._last_reply = b""  # the last reply packet sent (stale_tx sends it again)
         self._baud_checked = -1.0
         self._baud_ok = True
         self._lock_file: LinkLock | None = None
@@ -482,8 +484,13 @@ class PtyDevice:
         if lost:
             return
         hit = self.rng.randrange(len(replies)) if len(replies) > 1 else 0
+        stale, self._last_reply = self._last_reply, replies[-1][0]
         for i, (reply, delay) in enumerate(replies):
             here = kinds if i == hit else {}
+            if "stale_tx" in here and stale:
+                # a copy of the previous request's answer that comes after the host flushed
+                # its input and asked again: byte for byte a plausible answer
+                self.send(stale, now, delay)
             if "drop_tx" in here:
                 continue
             if "garbage" in here:

@@ -17,6 +17,7 @@ from dynamixel_sdk import (
     GroupSyncWrite,
     PacketHandler,
     PortHandler,
+    port_handler,
 )
 
 from hw_bridge.dynamixel import packets as p
@@ -38,10 +39,16 @@ from hw_bridge.dynamixel.tables import (
 from hw_bridge.emulator.bus import BusEmulator
 
 IDS = range(1, 8)
+# The SDK waits for a status bytes x byte time + 2 x its adapter latency timer + 2 ms (16 ms:
+# 34 ms). A pty's bytes pass through a kernel worker that a loaded 2-core machine can hold
+# back for a few hundred ms; the SDK's rule with a latency timer to match keeps one late
+# delivery from failing a test that checks what the emulator answers, not how fast.
+LOADED_LATENCY_MS = 150
 
 
 @pytest.fixture
-def sdk(make_bus) -> Iterator[tuple[BusEmulator, PortHandler, PacketHandler]]:
+def sdk(make_bus, monkeypatch) -> Iterator[tuple[BusEmulator, PortHandler, PacketHandler]]:
+    monkeypatch.setattr(port_handler, "LATENCY_TIMER", LOADED_LATENCY_MS)
     ports = []
 
     def factory(protocol: str = "dynamixel", **kwargs: object):
@@ -99,31 +106,38 @@ def test_moving_status_and_position_follow_a_time_based_profile(sdk) -> None:
         assert ph.write1ByteTxRx(port, i, 64, 1) == (COMM_SUCCESS, 0)
     group = GroupSyncWrite(port, ph, 108, 12)
     goals = {1: start[0] + 150, 2: start[1] - 100}
+    span_ms = 600
     for i, goal in goals.items():
         group.addParam(
             i,
             list(
-                (75).to_bytes(4, "little")
-                + (300).to_bytes(4, "little")
+                (span_ms // 4).to_bytes(4, "little")
+                + span_ms.to_bytes(4, "little")
                 + goal.to_bytes(4, "little")
             ),
         )
-    t0 = time.monotonic()
     assert group.txPacket() == COMM_SUCCESS
-    moving, status = ph.read1ByteTxRx(port, 1, 122)[0], ph.read1ByteTxRx(port, 1, 123)[0]
-    assert moving == 1 and status & PROFILE_ONGOING
-    time.sleep(0.15 - (time.monotonic() - t0))
-    mid = ph.read4ByteTxRx(port, 1, 132)[0]
-    assert start[0] < mid < goals[1]  # on its way
-    deadline = time.monotonic() + 2.0
-    while ph.read1ByteTxRx(port, 1, 122)[0] and time.monotonic() < deadline:
+    # Moving (122), Moving Status (123) ... Present Position (132) of servo 1, in one read each,
+    # until it stops: every look consistent with the profile, and one of them on its way
+    looks = []
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        data, result, error = ph.readTxRx(port, 1, 122, 14)
+        assert (result, error) == (COMM_SUCCESS, 0)
+        looks.append((data[0], data[1], int.from_bytes(bytes(data[10:14]), "little")))
+        if not data[0]:
+            break
         time.sleep(0.01)
-    assert ph.read1ByteTxRx(port, 1, 123)[0] & IN_POSITION
+    assert all(start[0] <= q <= goals[1] for moving, _, q in looks if moving)
+    assert any(moving and status & PROFILE_ONGOING and start[0] < q < goals[1]
+               for moving, status, q in looks)  # fmt: skip
+    assert not looks[-1][0] and looks[-1][1] & IN_POSITION
     for i, goal in goals.items():
-        assert abs(ph.read4ByteTxRx(port, i, 132)[0] - goal) <= 1
+        value, result, _ = ph.read4ByteTxRx(port, i, 132)
+        assert result == COMM_SUCCESS and abs(value - goal) <= 1
     assert [(c.servo_id, c.goal, c.profile) for c in emu.record] == [
-        (1, goals[1], 300),
-        (2, goals[2], 300),
+        (1, goals[1], span_ms),
+        (2, goals[2], span_ms),
     ]
     assert emu.moves_executed == 1  # one SYNC_WRITE: the two profiles started together
 
@@ -171,7 +185,7 @@ def test_protocol_1_rx_servos(sdk) -> None:
     group.addParam(3, list((start + 20).to_bytes(2, "little") + (200).to_bytes(2, "little")))
     assert group.txPacket() == COMM_SUCCESS
     deadline = time.monotonic() + 2.0
-    while ph.read1ByteTxRx(port, 3, 46)[0] and time.monotonic() < deadline:
+    while ph.read1ByteTxRx(port, 3, 46) != (0, COMM_SUCCESS, 0) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert abs(ph.read2ByteTxRx(port, 3, 36)[0] - (start + 20)) <= 1
     emu.overload(0)
