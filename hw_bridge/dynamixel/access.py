@@ -7,6 +7,7 @@ named as SerialBridge names them (dialout group, busy, missing), and a read that
 byte sleeps on the descriptor until one comes or the packet is due, instead of spinning
 (the SDK polls with timeout 0, which holds a CPU core and, in one process, starves an
 emulator thread of the interpreter lock).
+
 Requests go out through the SDK (`readTx`, `writeTxOnly`, `syncReadTx`, GroupSyncWrite);
 status packets come in through the SDK's `rxPacket` (header, length, checksum or CRC), and
 are taken only from the servo asked and only with the length the request implies. The
@@ -17,17 +18,19 @@ hardware error), which GroupSyncRead throws away.
 Status packets carry no sequence number: one that comes late (a servo that answered after
 the host had timed out and asked again), twice, or after the SDK flushed the input before
 the next request is byte for byte a plausible answer to that request. All that tells
-statuses apart is their servo id and length, the *signature*; `Ledger` keeps the
-signatures that may still arrive from requests already finished with: those given up on
-(the last UNANSWERED_KEPT) and the previous answered request's (a duplicate comes before
-the next request's answer: a bus answers in order). A read asks for a window of the control
-table (the registers wanted and up to SHAPES - 1 neighbouring bytes) whose signature none
-of those has, so a status of the length asked for is this request's. A write's or a ping's
-status has a fixed length; where an earlier request may still send that signature, the
-status is not believed and the register (or the model number) is read back instead.
-Protocol 1.0 has no instruction byte in a status: our own instruction heard back on a
-half-duplex line would parse as one (its instruction code as the ERROR byte), so a packet
-equal to the one just sent is an echo and skipped.
+statuses apart is their servo id and data length, the *signature*; `Ledger` keeps those
+that earlier calls may still send. A read asks for a window of the control table (the
+registers wanted and up to SHAPES - 1 neighbouring bytes) whose signature none of those
+has, so a status of the length asked for answers this call. A write's, ping's or reboot's
+status has a fixed length; where an earlier call may still send that signature it is not
+believed, and the register (model number, hardware error) is read back instead. Protocol
+1.0 has no instruction byte in a status: our own instruction heard back on a half-duplex
+line parses as one (its instruction code as the ERROR byte), so a packet equal to the one
+just sent is an echo and skipped.
+
+A call that gets no answer tries again, reopening the port between rounds, for at least
+`patience` seconds as well as a count of tries: a loaded host's kernel can hold a pty's or
+a USB adapter's bytes back for hundreds of milliseconds.
 """
 
 from __future__ import annotations
@@ -48,7 +51,6 @@ from dynamixel_sdk import (
     COMM_SUCCESS,
     INST_PING,
     INST_REBOOT,
-    LATENCY_TIMER,
     MAX_ID,
     GroupSyncWrite,
     PacketHandler,
@@ -78,14 +80,21 @@ from hw_bridge.transport import _open_error
 
 T = TypeVar("T")
 MAX_WAIT_S = 0.1  # the longest a read with nothing there sleeps on the descriptor
-LATENCY_TIMER_MS = float(LATENCY_TIMER)  # the SDK's: FTDI's default latency timer
 PATIENCE_S = 2.0  # a call keeps trying this long before it names a servo not answering
 CALLS_KEPT = 8  # calls whose missing statuses may still come (see Ledger)
-SHAPES = CALLS_KEPT + 2  # read lengths to choose from: one is always free (see Ledger)
+SHAPES = 12  # read lengths to choose from (the one needed and up to 11 more bytes)
 UNCONFIRMED = -9100  # (not an SDK result) a status not believed, and the read-back disagreed
 Signature = tuple[int, int]  # a status packet's servo id and data length
 # a port that went away: the SDK's flush before each request fails with termios.error (EIO)
 PORT_ERRORS = (serial.SerialException, OSError, termios.error)
+
+
+class _NoAnswer(Exception):
+    """One round of tries got no valid status (`_recovering` decides what comes next)."""
+
+    def __init__(self, servo_id: int, what: str, tries: int) -> None:
+        super().__init__(f"servo {servo_id}: {what}: no valid status packet in {tries} tries")
+        self.servo_id, self.what, self.tries = servo_id, what, tries
 
 
 class _Port(PortHandler):
@@ -93,13 +102,6 @@ class _Port(PortHandler):
     remembers the last packet it sent (to know our own echo)."""
 
     sent = b""
-    latency_timer = LATENCY_TIMER_MS
-
-    def setPacketTimeout(self, packet_length: int) -> None:
-        """The SDK's rule (bytes at the baud + two latency timers + 2 ms) with this
-        adapter's latency timer instead of the SDK's fixed 16 ms."""
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + 2 * self.latency_timer + 2
 
     def setupPort(self, cflag_baud: int) -> bool:
         if self.is_open:
@@ -144,9 +146,7 @@ class Ledger:
     that gave up on any (a timeout, a damaged packet: such a status may still come, late,
     once or twice), and those of the previous call's last transaction, until this call has
     taken an answer (a duplicate travels ahead of the answer to the next request: a bus
-    answers in order). A call asks one data length of all its servos in all its tries, so
-    at most CALLS_KEPT + 1 lengths are forbidden for any servo, and among SHAPES lengths one
-    is always free."""
+    answers in order). A read asks one data length of all its servos."""
 
     def __init__(self) -> None:
         self._foreign: deque[frozenset[Signature]] = deque(maxlen=CALLS_KEPT)
@@ -175,11 +175,13 @@ class Ledger:
 
     def window(self, ids: Sequence[int], length: int) -> int:
         """The shortest read length >= `length` whose status none of `ids` may still send
-        for an earlier call."""
-        for span in range(length, length + SHAPES):
-            if not any(self.ambiguous((i, span)) for i in ids):
-                return span
-        raise AssertionError("more lengths kept than SHAPES allows")  # pragma: no cover
+        for an earlier call, among SHAPES lengths; where every one is taken, the oldest kept
+        call is forgotten first."""
+        while True:
+            for span in range(length, length + SHAPES):
+                if not any(self.ambiguous((i, span)) for i in ids):
+                    return span
+            self._foreign.popleft()  # the previous call alone takes one length at most
 
     def finished(self, expected: Collection[Signature], taken: Collection[Signature]) -> None:
         """A transaction that expected these statuses ended, having taken those."""
@@ -217,7 +219,6 @@ class BusAccess:
         recoveries: int = 3,
         patience: float = PATIENCE_S,
         reconnect_timeout: float = 2.0,
-        latency_timer: float = LATENCY_TIMER_MS,
         log: list[dict[str, Any]] | None = None,
     ) -> None:
         self.path = port
@@ -227,7 +228,6 @@ class BusAccess:
         self.retries = retries
         self.recoveries = recoveries
         self.patience = patience
-        self.latency_timer = latency_timer
         self.reconnect_timeout = reconnect_timeout
         self.log = [] if log is None else log  # recoveries, for the replay log
         self.ph = PacketHandler(float(protocol))
@@ -245,7 +245,6 @@ class BusAccess:
     def open(self) -> None:
         port = _Port(self.path)
         port.baudrate = self.baud
-        port.latency_timer = self.latency_timer
         port.openPort()  # raises the transport's named errors
         self._port = port
 
@@ -315,19 +314,26 @@ class BusAccess:
         return False
 
     def _recovering(self, call: Callable[[], T]) -> T:
-        """One call: tries that all failed are made again on a reopened port, until at
-        least `recoveries` reopens and `patience` seconds have passed (a hung adapter, a
-        burst of noise, a loaded host whose kernel holds the bytes back for a while)."""
+        """One call: a round of tries that all failed is made again on a reopened port,
+        until at least `recoveries` reopens and `patience` seconds have passed (a hung
+        adapter, a burst of noise, a loaded host whose kernel holds the bytes back)."""
         start = time.monotonic()
+        tries = 0
         with self.ledger.call():
             for attempt in itertools.count():
                 try:
                     return call()
-                except ServoNotAnswering as exc:
-                    if attempt >= self.recoveries and time.monotonic() - start >= self.patience:
-                        raise
+                except _NoAnswer as exc:
+                    tries += exc.tries
+                    elapsed = time.monotonic() - start
+                    if attempt >= self.recoveries and elapsed >= self.patience:
+                        raise ServoNotAnswering(
+                            f"{self.label(exc.servo_id)} stopped answering ({exc.what}: no "
+                            f"valid status packet in {tries} tries over {elapsed:.1f} s at "
+                            f"{self.baud} baud)"
+                        ) from None
                     self.log.append(
-                        {"t": time.time(), "event": "recover", "cause": type(exc).__name__,
+                        {"t": time.time(), "event": "recover", "cause": "ServoNotAnswering",
                          "detail": str(exc), "attempt": attempt}
                     )  # fmt: skip
                     self._reopen(exc)
@@ -367,10 +373,7 @@ class BusAccess:
             self._check(servo_id, refused, what)  # raises the servo's own refusal, if one
         if unconfirmed == self.retries + 1:
             raise BusError(f"{self.label(servo_id)}: {what} did not take after {unconfirmed} tries")
-        raise ServoNotAnswering(
-            f"{self.label(servo_id)} stopped answering ({what}: no valid status packet after "
-            f"{self.retries + 1} tries at {self.baud} baud)"
-        )
+        raise _NoAnswer(servo_id, what, self.retries + 1)
 
     # ---- one status --------------------------------------------------------------------------
 
@@ -551,10 +554,7 @@ class BusAccess:
             if isinstance(out, dict):
                 return out
             failed = out
-        raise ServoNotAnswering(
-            f"{self.label(failed)} stopped answering (sync read of {length} bytes at {addr}: "
-            f"no valid status packet after {self.retries + 1} tries at {self.baud} baud)"
-        )
+        raise _NoAnswer(failed, f"sync read of {length} bytes at {addr}", self.retries + 1)
 
     def _sync_read_once(self, ids: Sequence[int], addr: int, length: int) -> dict[int, bytes] | int:
         """The data by servo, or the first servo whose status did not come."""
@@ -603,5 +603,4 @@ class BusAccess:
             cleared = not now & ERR2_ALERT and back == b"\x00"
             return (back, COMM_SUCCESS, now) if cleared else (back, UNCONFIRMED, error)
 
-        with self.ledger.call():
-            self._retry(servo_id, "reboot", attempt)
+        self._recovering(lambda: self._retry(servo_id, "reboot", attempt))

@@ -118,7 +118,7 @@ class BoardFirmware:
         self._take(self.arm.catch_up(now), now)  # the arm as it is now, before the request
         for kind in ("reset_cold_before", "reset_warm_before"):
             if kind in kinds:
-                self.reset(kind == "reset_cold_before")
+                self.reset(kind == "reset_cold_before", now)
                 return []
         executed = len(self.record)
         reply = self._handle(frame, now)
@@ -133,7 +133,7 @@ class BoardFirmware:
         replies = [] if reply is None else [(reply, 0.0)]
         if reset_after:
             self.host.transmit(replies, kinds, now, False)
-            self.reset(reset_after == "reset_cold_after")
+            self.reset(reset_after == "reset_cold_after", now)
             return []
         return replies
 
@@ -188,7 +188,9 @@ class BoardFirmware:
         self._take(self.arm.hold(), now)
         self._emit_event(m.EventKind.SERVO_FAULT, joint, now)
 
-    def reset(self, cold: bool) -> None:
+    def reset(self, cold: bool, now: float | None = None) -> None:
+        """A power cycle (cold) or a soft reset; `now`: the time of the request that caused
+        it (requests after it in the same read are served at that time too)."""
         host = self.host
         host.counters.resets += 1
         if cold:
@@ -203,7 +205,7 @@ class BoardFirmware:
             self._faults &= int(m.Fault.ESTOP)
         self.arm.hold()  # the servos stop where they are; no MOVE_DONE survives a reset
         host.forget_pending()
-        self._boot(m.ResetCause.COLD if cold else m.ResetCause.WARM, self._now())
+        self._boot(m.ResetCause.COLD if cold else m.ResetCause.WARM, now or self._now())
 
     # ---- boot and state -----------------------------------------------------------------------
 
@@ -224,7 +226,7 @@ class BoardFirmware:
         self._tx_seq = 0
 
     def _device_us(self, now: float) -> int:
-        return int((now - self._t0) * 1e6)
+        return max(0, int((now - self._t0) * 1e6))  # (a reset may come between now and here)
 
     def _measured_urad(self, q: np.ndarray | None = None) -> np.ndarray:
         return m.to_urad(self.arm.measured() if q is None else q)
@@ -264,7 +266,7 @@ class BoardFirmware:
     def _finish(self, result: m.DoneResult, q: np.ndarray, now: float) -> None:
         self._done_target, self._done_result = self._moving_tid, result
         if self._reset_on_done is not None:
-            self.reset(self._reset_on_done)  # the fault: reset after executing, before MOVE_DONE
+            self.reset(self._reset_on_done, now)  # the fault: after executing, before MOVE_DONE
             return
         move = self._last_move
         if move is None or move.target_id != self._moving_tid:

@@ -62,6 +62,13 @@ def physics_arm() -> PhysicsArm:
     return PhysicsArm(build_scene(check_reach=False))
 
 
+FIRMWARE_WATCHDOG_S = 0.5  # docs/protocol.md: a frame from the host at least this often
+# A loaded 2-core machine's kernel can hold a pty's bytes back for a few hundred ms; on top
+# of a fault's own silence (a vanished port, a blackout) that starves a 0.5 s watchdog. The
+# tests of the watchdog and the heartbeat give FIRMWARE_WATCHDOG_S; the others this.
+TEST_WATCHDOG_S = 2.0
+
+
 @pytest.fixture
 def make_emulator(tmp_path: Path) -> Iterator[Callable[..., BoardEmulator]]:
     """The board; `arm=physics_arm()` puts the simulator's arm behind it, else (or with
@@ -70,6 +77,7 @@ def make_emulator(tmp_path: Path) -> Iterator[Callable[..., BoardEmulator]]:
 
     def factory(**kwargs: object) -> BoardEmulator:
         kwargs.setdefault("link", str(tmp_path / f"ttyEMU{len(started)}"))
+        kwargs.setdefault("watchdog_s", TEST_WATCHDOG_S)
         arm = kwargs.pop("arm", None) or kwargs.pop("config", None) or make_config()
         emu = BoardEmulator(arm, **kwargs).start()  # type: ignore[arg-type]
         started.append(emu)
@@ -198,12 +206,37 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder
 
 
-@pytest.fixture
-def task(run_dir: Path, scene: Scene) -> ReplayTask:
+@pytest.fixture(scope="session")
+def short_run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run on the same 4x2 board with two black cells at opposite corners: 8 legs (two
+    presses, a transfer across the board) where the tiny run has 14. For the replays that
+    run in real time through an emulator: each leg costs about half a second of physics
+    settling, and a longer sequence adds nothing that scripts/bench_replay.py's 200 targets
+    do not cover."""
+    folder = tmp_path_factory.mktemp("run") / "short"
+    code, _ = cli(
+        "train", "--backend", "logic", "--agent", "factored", "--actions", "30",
+        "--board", "BW/WW/WW/WB", "--start", "2,0", "--out", str(folder), "--no-plots", "--json",
+    )  # fmt: skip
+    assert code == 0
+    return folder
+
+
+def _task(run_dir: Path, scene: Scene) -> ReplayTask:
     source = load_source(run_dir)
     return make_task(
         scene, source.board, source.start, source.cells, source.v_b, MOVE_TIME, source.header
     )
+
+
+@pytest.fixture
+def task(run_dir: Path, scene: Scene) -> ReplayTask:
+    return _task(run_dir, scene)
+
+
+@pytest.fixture
+def short_task(short_run_dir: Path, scene: Scene) -> ReplayTask:
+    return _task(short_run_dir, scene)
 
 
 def replay_to(

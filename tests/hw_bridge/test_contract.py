@@ -18,7 +18,7 @@ import pytest
 from hw_bridge.bridge import AckStatus, ArmConfig, Bridge
 from hw_bridge.messages import DoneResult, EventKind, Fault, from_urad
 from minarm_mj.sim_bridge import SimBridge, scene_arm_config
-from tests.hw_bridge.conftest import collect_events, make_config
+from tests.hw_bridge.conftest import FIRMWARE_WATCHDOG_S, collect_events, make_config
 
 
 @dataclass
@@ -219,7 +219,7 @@ def test_touch_events_exactly_once(open_rig: RigFactory) -> None:
 
 
 def test_watchdog_expiry_holds_and_latches(serial_rig: RigFactory) -> None:
-    bridge = serial_rig(heartbeat=None).bridge
+    bridge = serial_rig(heartbeat=None, watchdog_s=FIRMWARE_WATCHDOG_S).bridge
     bridge.move(1, np.full(7, 0.5), 2.0)
     time.sleep(0.8)  # > 500 ms without a frame from the host
     done = bridge.wait_done(1)
@@ -232,7 +232,7 @@ def test_watchdog_expiry_holds_and_latches(serial_rig: RigFactory) -> None:
 
 
 def test_heartbeat_keeps_an_idle_session_alive(serial_rig: RigFactory) -> None:
-    bridge = serial_rig().bridge
+    bridge = serial_rig(watchdog_s=FIRMWARE_WATCHDOG_S).bridge
     time.sleep(0.8)
     assert bridge.status().faults == Fault.NONE
 

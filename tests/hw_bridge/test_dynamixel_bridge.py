@@ -40,8 +40,9 @@ def assert_goals_executed_once(emu: BusEmulator, log: LogContents, bus: BusFile)
 
 @pytest.mark.parametrize("protocol", PROTOCOLS)
 def test_replay_with_bus_faults_is_exactly_once_and_compares_equal_to_sim(
-    protocol: str, scene: Scene, task, make_bus, tmp_path: Path
+    protocol: str, scene: Scene, short_task, make_bus, tmp_path: Path
 ) -> None:
+    task = short_task
     emu = make_bus(protocol, faults="every=20,seed=5")
     bus = true_bus(emu)
     replay_to(emu.port, scene, task, tmp_path / "bus.jsonl", bus)

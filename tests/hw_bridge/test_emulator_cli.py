@@ -16,6 +16,7 @@ from hw_bridge.messages import DoneResult
 from hw_bridge.serial_bridge import SerialBridge
 from minarm_mj.cli import main
 from minarm_mj.commands.emulator import model_arm_config
+from tests.hw_bridge.conftest import MOVE_TIME
 
 
 def test_emulator_command_serves_the_model_arm(tmp_path: Path) -> None:
@@ -78,7 +79,7 @@ def test_bad_timing_option_is_one_line_usage_error(
 
 
 def test_bus_emulator_command_calibrate_and_replay_on_the_bus(
-    tmp_path: Path, run_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys
+    tmp_path: Path, short_run_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:
     """The user's path: `minarm emulator --protocol dynamixel` in one terminal (the person's
     hands typed into it), `minarm calibrate`, then `minarm replay --bus` against it."""
@@ -107,10 +108,11 @@ def test_bus_emulator_command_calibrate_and_replay_on_the_bus(
         assert main(["calibrate", "--port", str(link), "--out", str(bus)]) == 0
         assert capsys.readouterr().out.strip() == str(bus)
         log = tmp_path / "bus.jsonl"
-        code = main(["replay", str(run_dir), "--bus", str(bus), "--log", str(log), "--json"])
+        replay = ["replay", str(short_run_dir), "--move-time", str(MOVE_TIME)]
+        code = main([*replay, "--bus", str(bus), "--log", str(log), "--json"])
         assert code == 0 and json.loads(capsys.readouterr().out)["final_board"] == "WW/WW/WW/WW"
         sim = tmp_path / "sim.jsonl"
-        assert main(["replay", str(run_dir), "--port", "sim", "--log", str(sim)]) == 0
+        assert main([*replay, "--port", "sim", "--log", str(sim)]) == 0
         assert main(["compare", str(log), str(sim)]) == 0
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20)

@@ -39,7 +39,13 @@ from hw_bridge.messages import (
 )
 from hw_bridge.serial_bridge import SerialBridge
 from hw_bridge.transport import SerialTransport
-from tests.hw_bridge.conftest import assert_exactly_once, collect_events, make_config, poses
+from tests.hw_bridge.conftest import (
+    FIRMWARE_WATCHDOG_S,
+    assert_exactly_once,
+    collect_events,
+    make_config,
+    poses,
+)
 
 
 def run_targets(bridge: SerialBridge, targets: np.ndarray, duration: float = 0.005) -> None:
@@ -55,6 +61,7 @@ SINGLE = [
     "drop_rx",
     "drop_tx",
     "dup_tx",
+    "stale_tx",
     "delay_tx",
     "garbage",
     "bogus_len",
@@ -302,7 +309,7 @@ def test_unknown_code_from_the_device_is_incompatible_firmware(tmp_path) -> None
 
 
 def test_the_devices_own_frames_do_not_feed_its_watchdog(make_emulator) -> None:
-    emu = make_emulator()
+    emu = make_emulator(watchdog_s=FIRMWARE_WATCHDOG_S)
     transport = SerialTransport(emu.port, 1_000_000)
     link = Link(transport, LinkTiming(1_000_000, 0.001), seed=3)
     try:
@@ -334,3 +341,25 @@ def test_a_closed_transport_never_writes_to_a_reused_descriptor(make_emulator, t
     finally:
         os.close(fd)
     assert victim.read_bytes() == b""
+
+
+def test_frames_read_at_once_after_one_that_resets_are_served_by_the_new_boot(
+    make_emulator,
+) -> None:
+    """Frames pile up on a loaded host and arrive in one read: those after the one that reset
+    the device are served at that instant, device time 0 (a time before the boot once
+    stopped the emulator's thread)."""
+    emu = make_emulator(faults="reset_cold_before@2")
+    transport = SerialTransport(emu.port, 1_000_000)
+    link = Link(transport, LinkTiming(1_000_000, 0.001), seed=3)
+    try:
+        hello = REQUESTS[MsgType.HELLO].pack(HelloReq(PROTOCOL_VERSION, SCHEMA_HASH))
+        link.request(MsgType.HELLO, hello)
+        again = encode_frame(MsgType.HELLO, 7, 0, 0, hello)
+        ping = encode_frame(MsgType.PING, 8, 0, 0, b"")
+        transport.write(ping + again + ping)  # the first resets it, a new session, a ping
+        time.sleep(0.1)
+        assert emu.counters.resets == 1 and emu._thread is not None and emu._thread.is_alive()
+        assert link.request(MsgType.HELLO, hello).type == reply_type(MsgType.HELLO)
+    finally:
+        transport.close()

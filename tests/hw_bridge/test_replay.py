@@ -67,8 +67,14 @@ def test_plan_follows_the_simulators_cell_move(scene: Scene) -> None:
 
 
 def test_sim_board_and_bus_replays_of_one_run_compare_equal(
-    run_dir: Path, scene: Scene, task: ReplayTask, make_emulator, make_bus, tmp_path: Path
+    short_run_dir: Path,
+    scene: Scene,
+    short_task: ReplayTask,
+    make_emulator,
+    make_bus,
+    tmp_path: Path,
 ) -> None:
+    task = short_task
     emu = make_emulator(arm=physics_arm())
     bus_emu = make_bus("dynamixel")
     _replay(emu.port, scene, task, tmp_path / "serial.jsonl")
@@ -88,7 +94,9 @@ def test_sim_board_and_bus_replays_of_one_run_compare_equal(
     assert [s["touch"] for s in presses] == list(task.cells)  # every press hit its cell
     assert {s["done"] for s in presses} <= {"stall", "timeout"}  # held by the cell: contact
     assert [s["done"] for s in a.steps] == [s["done"] for s in b.steps]
-    assert b.end["final_board"] == task.board.spec(0) and b.end["return"] == -7.0
+    summary = json.loads((short_run_dir / "summary.json").read_text())
+    assert b.end["final_board"] == task.board.spec(0)
+    assert b.end["return"] == summary["greedy_return"]  # what training found, on the arm
     result = compare_logs(a, b)
     assert result.equal, result.differences
     assert result.reissued == {"a": [], "b": []}
@@ -100,8 +108,9 @@ def test_sim_board_and_bus_replays_of_one_run_compare_equal(
 
 
 def test_replay_with_faults_compares_equal_and_lists_reissues(
-    scene: Scene, task: ReplayTask, make_emulator, tmp_path: Path
+    scene: Scene, short_task: ReplayTask, make_emulator, tmp_path: Path
 ) -> None:
+    task = short_task
     # every kind of the matrix a pty can express but "gone", about every 8th frame
     emu = make_emulator(arm=physics_arm(), faults="every=8,seed=4")
     _replay(emu.port, scene, task, tmp_path / "faults.jsonl")
@@ -117,7 +126,8 @@ def test_replay_with_faults_compares_equal_and_lists_reissues(
     assert any(e.get("event") == "recover" for e in a.events)
 
 
-def test_cli_end_to_end_emulator_replay_compare(run_dir: Path, tmp_path: Path) -> None:
+def test_cli_end_to_end_emulator_replay_compare(short_run_dir: Path, tmp_path: Path) -> None:
+    run_dir = short_run_dir
     link = tmp_path / "ttyMINARM"
     cli = [sys.executable, "-m", "minarm_mj.cli"]
     emulator = subprocess.Popen(
