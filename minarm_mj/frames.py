@@ -8,7 +8,9 @@
   real-action count the clip is at.
 
 Each camera is fitted to the aspect of the panel it fills. Renderers are made here, in the
-thread that uses them, with the quality's MSAA and shadow settings.
+thread that uses them, with the quality's MSAA and shadow settings. A panel renders again
+only the part of its view that changed since its last frame (`minarm_mj.damage`); stills
+(`whole=True`) are rendered whole.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from learning.metrics import moving_average
 from learning.plots import WINDOW, pyplot
 from learning.runs import EpisodeRecord
 from minarm_mj import cameras
+from minarm_mj.damage import Damage
 from minarm_mj.marks import PathMarks
 from minarm_mj.overlay import draw_text_block, text_block_size
 from minarm_mj.render import make_renderer, sees_sky
@@ -56,7 +59,8 @@ class Curve:
 
 
 class _Panel:
-    """One camera rendered at one size, with the path marks drawn in."""
+    """One camera rendered at one size, with the path marks drawn in; its image is rendered
+    again where the view changed."""
 
     def __init__(
         self,
@@ -77,11 +81,20 @@ class _Panel:
             scene.model, scene.data, cam, width / height
         )
         self.right = scene.data.cam_xmat[cam].reshape(3, 3)[:, 0].copy()
+        self.damage = Damage(width, height, self.renderer.shadows)
+        self.image = np.zeros((height, width, 3), dtype=np.uint8)
 
-    def render(self, marks: PathMarks) -> np.ndarray:
+    def render(self, marks: PathMarks, whole: bool = False) -> np.ndarray:
+        """The view now (the panel's own buffer, overwritten by the next call); `whole`
+        renders all of it, else only what changed since the last call."""
         self.renderer.update_scene(self.scene.data, camera=self.camera, scene_option=self.option)
         marks.draw(self.renderer.scene, self.right)
-        return self.renderer.render()
+        rect = self.damage.rect(self.renderer.scene)
+        if whole:
+            rect = self.damage.whole
+        if rect is not None:
+            self.renderer.render_rect(self.image, rect)
+        return self.image
 
     def close(self) -> None:
         self.renderer.close()
@@ -174,18 +187,23 @@ class Frames:
         return float(max(1, round(self.height / 360)))
 
     def render(
-        self, marks: PathMarks, caption: list[str], progress: float | None = None
+        self,
+        marks: PathMarks,
+        caption: list[str],
+        progress: float | None = None,
+        *,
+        whole: bool = False,
     ) -> np.ndarray:
         """A new (height, width, 3) uint8 frame (never reused: a writer thread may hold the
-        previous one)."""
+        previous one). `whole`: render every pixel (stills), not only what changed."""
         marks.trail_width = self.trail_width
         if self.layout == "single":
-            frame = self.panels[0].render(marks)
+            frame = self.panels[0].render(marks, whole).copy()
             width, _ = text_block_size(caption, self.scale)
             x = max(0, self.width - width - 8 * self.scale)
         else:
             frame = np.empty((self.height, self.width, 3), dtype=np.uint8)
-            arm, board = (p.render(marks) for p in self.panels)
+            arm, board = (p.render(marks, whole) for p in self.panels)
             frame[: arm.shape[0], : arm.shape[1]] = arm
             frame[: board.shape[0], arm.shape[1] :] = board
             assert self.curve is not None

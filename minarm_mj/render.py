@@ -2,6 +2,12 @@
 
 A renderer belongs to the thread that created it and must not be mixed with dm_control's
 rendering in one process; `import minarm_mj` has already chosen EGL on headless machines.
+
+`Renderer` is mujoco.Renderer with two savings for a CPU rasteriser, neither of which changes
+a pixel: its offscreen buffer keeps depth without stencil (MuJoCo clears depth but not
+stencil every frame, which on a packed depth-stencil buffer is a read-modify-write of every
+sample; only reflections use stencil, and they are off), and it can render a rectangle of
+the frame alone (`render_rect`, for the parts of a video frame that changed).
 """
 
 from __future__ import annotations
@@ -13,15 +19,82 @@ import mujoco
 import numpy as np
 
 from learning.runs import write_atomic
+from minarm_mj.damage import Rect, Shadows, narrow, widen
 from minarm_mj.scene import CAMERA, Scene
 
 QUALITIES = ("fast", "high")
 HIGH_SAMPLES, HIGH_SHADOW = 4, 1024  # MSAA samples and shadow map size of quality="high"
 
 
+class Renderer(mujoco.Renderer):
+    """mujoco.Renderer with a depth-only offscreen buffer and `render_rect`."""
+
+    def __init__(self, model: mujoco.MjModel, height: int, width: int) -> None:
+        super().__init__(model, height=height, width=width)
+        self.stencil_dropped = _drop_stencil(self._mjr_context)
+        self.shadows = Shadows.of(self._mjr_context)  # the context's shadow map, if any
+
+    def render_rect(self, image: np.ndarray, rect: Rect) -> None:
+        """Render the part of the frame in `rect` (GL pixels, origin bottom left) into the
+        same part of `image` (the whole frame, top row first); the rest of `image` is left
+        alone. The whole frame's rectangle renders exactly as `render`; a smaller one
+        through the camera narrowed to it, which rounds differently in the last bit here
+        and there (a colour level, now and then an edge pixel)."""
+        x0, y0, x1, y1 = rect
+        if self._gl_context:
+            self._gl_context.make_current()
+        viewport = mujoco.MjrRect(x0, y0, x1 - x0, y1 - y0)
+        whole = rect == (0, 0, self.width, self.height)
+        saved = None if whole else narrow(self.scene, rect, self.width, self.height)
+        try:
+            mujoco.mjr_render(viewport, self.scene, self._mjr_context)
+        finally:
+            if saved is not None:
+                widen(self.scene, saved)
+        part = np.empty((y1 - y0, x1 - x0, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(part, None, viewport, self._mjr_context)
+        image[self.height - y1 : self.height - y0, x0:x1] = part[::-1]
+
+
+def _drop_stencil(con: mujoco.MjrContext) -> bool:
+    """Swap the offscreen buffer's depth-stencil attachment for 32-bit float depth alone (the
+    depth MuJoCo uses); where the GL refuses, the buffer goes back to what MuJoCo made. True
+    if swapped."""
+    from OpenGL import GL
+    from OpenGL.error import GLError
+
+    def attach(depth_format: int, point: int) -> bool:
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, con.offDepthStencil)
+        size = (con.offWidth, con.offHeight)
+        if con.offSamples:
+            GL.glRenderbufferStorageMultisample(
+                GL.GL_RENDERBUFFER, con.offSamples, depth_format, *size
+            )
+        else:
+            GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, depth_format, *size)
+        GL.glFramebufferRenderbuffer(
+            GL.GL_FRAMEBUFFER, GL.GL_DEPTH_STENCIL_ATTACHMENT, GL.GL_RENDERBUFFER, 0
+        )
+        GL.glFramebufferRenderbuffer(
+            GL.GL_FRAMEBUFFER, point, GL.GL_RENDERBUFFER, con.offDepthStencil
+        )
+        return GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) == GL.GL_FRAMEBUFFER_COMPLETE
+
+    GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, con.offFBO)
+    GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, con.offDepthStencil)
+    made = GL.glGetRenderbufferParameteriv(GL.GL_RENDERBUFFER, GL.GL_RENDERBUFFER_INTERNAL_FORMAT)
+    try:
+        if attach(GL.GL_DEPTH_COMPONENT32F, GL.GL_DEPTH_ATTACHMENT):
+            return True
+    except GLError:
+        pass
+    attach(int(made), GL.GL_DEPTH_STENCIL_ATTACHMENT)
+    return False
+
+
 def make_renderer(
     scene: Scene, width: int = 1280, height: int = 720, quality: str = "fast"
-) -> mujoco.Renderer:
+) -> Renderer:
     """A renderer of `width` x `height`; quality "high" adds 4x MSAA and shadows."""
     if width < 1 or height < 1:
         raise ValueError(f"image size must be positive, got {width}x{height}")
@@ -34,7 +107,7 @@ def make_renderer(
     vis.quality.shadowsize = HIGH_SHADOW if high else 0
     vis.global_.offwidth = max(vis.global_.offwidth, width)
     vis.global_.offheight = max(vis.global_.offheight, height)
-    renderer = mujoco.Renderer(scene.model, height=height, width=width)
+    renderer = Renderer(scene.model, height=height, width=width)
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = high
     renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
     return renderer

@@ -209,8 +209,8 @@ class _Recorder:
             self.view.close()
             raise
 
-    def frame(self) -> np.ndarray:
-        self.last = self.view.render(self.marks, self.caption, self.progress)
+    def frame(self, whole: bool = False) -> np.ndarray:
+        self.last = self.view.render(self.marks, self.caption, self.progress, whole=whole)
         return self.last
 
     def tick(self) -> None:
@@ -222,8 +222,11 @@ class _Recorder:
             self._write(self.frame(), due)
 
     def hold(self, seconds: float) -> None:
-        """Still frames of the current state (rendered once), shortened by the speed-up."""
-        self._write(self.frame(), max(1, math.ceil(seconds / self.settings.speed * self.fps)))
+        """Still frames of the current state (rendered once, whole), shortened by the
+        speed-up."""
+        self._write(
+            self.frame(whole=True), max(1, math.ceil(seconds / self.settings.speed * self.fps))
+        )
         self.clock = self.frames * self.frame_dt
 
     @property
