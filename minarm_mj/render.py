@@ -57,15 +57,19 @@ class Renderer(mujoco.Renderer):
 
 
 def _drop_stencil(con: mujoco.MjrContext) -> bool:
-    """Swap the offscreen buffer's depth-stencil attachment for 32-bit float depth alone (the
-    depth MuJoCo uses); where the GL refuses, the buffer goes back to what MuJoCo made. True
-    if swapped."""
+    """Give the offscreen buffer and the shadow map depth without stencil, at the precision
+    MuJoCo chose (32-bit float, 24-bit integer); where the GL refuses, each stays as MuJoCo
+    made it. True if both were swapped."""
     from OpenGL import GL
     from OpenGL.error import GLError
 
-    def attach(depth_format: int, point: int) -> bool:
-        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, con.offDepthStencil)
+    def complete() -> bool:
+        return GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) == GL.GL_FRAMEBUFFER_COMPLETE
+
+    def offscreen(depth_format: int, point: int) -> bool:
         size = (con.offWidth, con.offHeight)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, con.offFBO)
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, con.offDepthStencil)
         if con.offSamples:
             GL.glRenderbufferStorageMultisample(
                 GL.GL_RENDERBUFFER, con.offSamples, depth_format, *size
@@ -78,18 +82,42 @@ def _drop_stencil(con: mujoco.MjrContext) -> bool:
         GL.glFramebufferRenderbuffer(
             GL.GL_FRAMEBUFFER, point, GL.GL_RENDERBUFFER, con.offDepthStencil
         )
-        return GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER) == GL.GL_FRAMEBUFFER_COMPLETE
+        return complete()
 
-    GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, con.offFBO)
+    def shadow_map(internal: int, pixel_format: int, pixel_type: int) -> bool:
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, con.shadowFBO)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, con.shadowTex)  # its filtering and compare stay
+        size = con.shadowSize
+        GL.glTexImage2D(
+            GL.GL_TEXTURE_2D, 0, internal, size, size, 0, pixel_format, pixel_type, None
+        )
+        return complete()
+
     GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, con.offDepthStencil)
-    made = GL.glGetRenderbufferParameteriv(GL.GL_RENDERBUFFER, GL.GL_RENDERBUFFER_INTERNAL_FORMAT)
+    made = int(
+        GL.glGetRenderbufferParameteriv(GL.GL_RENDERBUFFER, GL.GL_RENDERBUFFER_INTERNAL_FORMAT)
+    )
+    unit = GL.glGetIntegerv(GL.GL_ACTIVE_TEXTURE)
+    bound = GL.glGetIntegerv(GL.GL_TEXTURE_BINDING_2D)
+    swapped = True
     try:
-        if attach(GL.GL_DEPTH_COMPONENT32F, GL.GL_DEPTH_ATTACHMENT):
-            return True
+        swapped = offscreen(GL.GL_DEPTH_COMPONENT32F, GL.GL_DEPTH_ATTACHMENT)
     except GLError:
-        pass
-    attach(int(made), GL.GL_DEPTH_STENCIL_ATTACHMENT)
-    return False
+        swapped = False
+    if not swapped:
+        offscreen(made, GL.GL_DEPTH_STENCIL_ATTACHMENT)
+    if con.shadowFBO:
+        try:
+            ok = shadow_map(GL.GL_DEPTH_COMPONENT24, GL.GL_DEPTH_COMPONENT, GL.GL_UNSIGNED_INT)
+        except GLError:
+            ok = False
+        if not ok:  # MuJoCo's format
+            shadow_map(GL.GL_DEPTH24_STENCIL8, GL.GL_DEPTH_STENCIL, GL.GL_UNSIGNED_INT_24_8)
+        swapped = swapped and ok
+    GL.glActiveTexture(unit)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, bound)
+    mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+    return swapped
 
 
 def make_renderer(
