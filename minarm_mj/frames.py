@@ -25,7 +25,7 @@ from learning.metrics import moving_average
 from learning.plots import WINDOW, pyplot
 from learning.runs import EpisodeRecord
 from minarm_mj import cameras
-from minarm_mj.damage import Damage
+from minarm_mj.damage import Damage, Rect
 from minarm_mj.marks import PathMarks
 from minarm_mj.overlay import draw_text_block, text_block_size
 from minarm_mj.render import make_renderer, sees_sky
@@ -83,6 +83,7 @@ class _Panel:
         self.right = scene.data.cam_xmat[cam].reshape(3, 3)[:, 0].copy()
         self.damage = Damage(width, height, self.renderer.shadows)
         self.image = np.zeros((height, width, 3), dtype=np.uint8)
+        self.rendered: Rect | None = None  # what the last `render` rendered again
 
     def render(self, marks: PathMarks, whole: bool = False) -> np.ndarray:
         """The view now (the panel's own buffer, overwritten by the next call); `whole`
@@ -90,10 +91,9 @@ class _Panel:
         self.renderer.update_scene(self.scene.data, camera=self.camera, scene_option=self.option)
         marks.draw(self.renderer.scene, self.right)
         rect = self.damage.rect(self.renderer.scene)
-        if whole:
-            rect = self.damage.whole
-        if rect is not None:
-            self.renderer.render_rect(self.image, rect)
+        self.rendered = self.damage.whole if whole else rect
+        if self.rendered is not None:
+            self.renderer.render_rect(self.image, self.rendered)
         return self.image
 
     def close(self) -> None:
