@@ -138,16 +138,17 @@ class Damage:
         hulls = [_hull(k) for k in changed]
         if any(h is None for h in hulls):
             return self._reset(keys)
-        self._floor = min(self._floor, *(h[0][:, 2].min() for h in hulls if h is not None))
-        points, pads = [], []
-        for hull in hulls:
-            assert hull is not None
-            reach = self._reach(hull, scn)
+        bounded = [h for h in hulls if h is not None]
+        points = np.vstack([h[0] for h in bounded])
+        pads = np.concatenate([np.full(len(h[0]), h[1] / 2 + 1) for h in bounded])
+        self._floor = min(self._floor, float(points[:, 2].min()))
+        casters = [h[0] for h in bounded if h[2]]
+        if casters and self.shadows is not None and scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW]:
+            reach = self._shadow_reach(np.vstack(casters), scn)
             if reach is None:
                 return self._reset(keys)
-            points.append(reach)
-            pads.append(np.full(len(reach), hull[1] / 2 + 1))
-        box = self._project(np.vstack(points), np.concatenate(pads), scn)
+            points, pads = np.vstack([points, reach]), np.concatenate([pads, np.ones(len(reach))])
+        box = self._project(points, pads, scn)
         if box is None:
             return self._reset(keys)
         (x0, y0), (x1, y1) = np.floor(box[0]) - MARGIN_PX, np.ceil(box[1]) + MARGIN_PX
@@ -203,14 +204,6 @@ class Damage:
                 ),
             ]
         return b"".join(parts)
-
-    def _reach(self, hull: tuple[np.ndarray, float, bool], scn: mujoco.MjvScene):
-        """The geom's points and, if it casts one, its shadow's reach; None: unbounded."""
-        points, _, casts = hull
-        if casts and self.shadows is not None and scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW]:
-            reach = self._shadow_reach(points, scn)
-            return None if reach is None else np.vstack([points, reach])
-        return points
 
     def _shadow_reach(self, points: np.ndarray, scn: mujoco.MjvScene) -> np.ndarray | None:
         """The points swept from each shadow-casting light down to the floor, padded."""

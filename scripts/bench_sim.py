@@ -5,15 +5,19 @@
 - mj_step rate of the scene (steps per second of wall time, nstep batches).
 - Frames: frames per second of the video frame maker with the path drawn and the caption,
   fast and high quality (4x MSAA + shadows) at 640 x 480 and 1280 x 720, and the split
-  layout at 1280 x 720; the bare renderer (no marks, no caption) as the baseline.
+  layout at 1280 x 720, the arm moving from frame to frame: as videos make them (only what
+  changed is rendered again) and, as the baseline, with every pixel rendered every frame
+  (the two alternate); the bare renderer (no marks, no caption) too.
 - Encoding: libx264 (crf 23, veryfast, yuv420p) frames per second at 720p.
 - The whole pipeline (simulate, render, marks, caption, encode) of a 10-move sequence at
   720p, against the video's own length, and its size in kB per second of video.
 - The acceptance videos, made by `minarm render` on a run of `minarm train`'s defaults
   (1000 real actions, the run `minarm run` makes): its greedy sequence at 720p in fast and
   high quality and in the split layout (x real time = video seconds / wall seconds, kB per
-  second of video, CPU seconds of this process and ffmpeg), and the default time-lapse of
-  all its episodes (length in seconds).
+  second of video, CPU seconds of this process and ffmpeg per second of video, and the
+  ceiling that sets: this machine's cores over those CPU seconds, the speed it would reach
+  were every core free and busy), and the default time-lapse of all its episodes (length
+  in seconds).
 
 Timings are wall-clock medians on whatever machine runs this; quote them with its load.
 """
@@ -90,9 +94,17 @@ def bench_mj_step(env: ArmEnv, repeats: int) -> dict[str, Any]:
 
 
 def bench_frames(
-    env: ArmEnv, width: int, height: int, frames: int, *, quality: str = "fast", **kw: Any
+    env: ArmEnv,
+    width: int,
+    height: int,
+    frames: int,
+    *,
+    quality: str = "fast",
+    whole: bool = False,
+    **kw: Any,
 ) -> float:
-    """Frames per second of `Frames.render` (the views, a drawn path and the caption)."""
+    """Frames per second of `Frames.render` (the views, a drawn path and the caption);
+    `whole`: every pixel rendered every frame, not only what changed."""
     view = Frames(env.scene, width, height, quality=quality, **kw)
     marks = PathMarks(env.scene)
     marks.reset(6)
@@ -107,7 +119,7 @@ def bench_frames(
             data.qpos[0] = 0.01 * i  # a changing pose, as in a video
             mujoco.mj_kinematics(env.scene.model, data)
             marks.add_tip(data.site_xpos[env.scene.tip_site_id])
-            view.render(marks, caption, 500.0)
+            view.render(marks, caption, 500.0, whole=whole)
         return frames / (time.perf_counter() - t0)
     finally:
         view.close()
@@ -207,6 +219,7 @@ def bench_videos(run_dir: Path, out: Path, repeats: int) -> dict[str, Any]:
             cpu.append(cpu_seconds() - c0)
         walls = [d["wall_s"] for d in docs]
         video_s = docs[0]["video_s"]
+        cpu_per_s = statistics.median(cpu) / video_s
         results[name] = {
             "video_s": video_s,
             "frames": docs[0]["frames"],
@@ -215,6 +228,8 @@ def bench_videos(run_dir: Path, out: Path, repeats: int) -> dict[str, Any]:
             "x_real_time": video_s / statistics.median(walls),
             "kB_per_video_s": docs[0]["kB_per_video_s"],
             "cpu_s_median": statistics.median(cpu),
+            "cpu_s_per_video_s": cpu_per_s,
+            "x_real_time_ceiling": (os.cpu_count() or 1) / cpu_per_s,
         }
     return results
 
@@ -250,16 +265,25 @@ def main() -> int:
     def median_fps(fn: Any, *a: Any, **kw: Any) -> float:
         return statistics.median(fn(env, *a, **kw) for _ in range(repeats))
 
-    doc["frames_fps"] = {
-        "bare_1280x720": median_fps(bench_bare_render, 1280, 720, n),
-        "fast_640x480": median_fps(bench_frames, 640, 480, n),
-        "fast_1280x720": median_fps(bench_frames, 1280, 720, n),
-        "high_640x480": median_fps(bench_frames, 640, 480, n, quality="high"),
-        "high_1280x720": median_fps(bench_frames, 1280, 720, n, quality="high"),
-        "split_1280x720": median_fps(
-            bench_frames, 1280, 720, n, layout="split", curve=_demo_curve()
-        ),
-    }
+    def changed_and_whole(*a: Any, **kw: Any) -> tuple[float, float]:
+        """Medians of frames made as videos make them and of whole renders, alternated."""
+        runs = [
+            (bench_frames(env, *a, **kw), bench_frames(env, *a, whole=True, **kw))
+            for _ in range(repeats)
+        ]
+        return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+
+    doc["frames_fps"] = {"bare_1280x720": median_fps(bench_bare_render, 1280, 720, n)}
+    for name, size, kw in (
+        ("fast_640x480", (640, 480), {}),
+        ("fast_1280x720", (1280, 720), {}),
+        ("high_640x480", (640, 480), {"quality": "high"}),
+        ("high_1280x720", (1280, 720), {"quality": "high"}),
+        ("split_1280x720", (1280, 720), {"layout": "split", "curve": _demo_curve()}),
+    ):
+        changed, whole = changed_and_whole(*size, n, **kw)
+        doc["frames_fps"][name] = changed
+        doc["frames_fps"][f"{name}_whole"] = whole
     doc["encode_fps_720p"] = statistics.median(bench_encode(env, 300) for _ in range(repeats))
     doc["pipeline_720p"] = bench_pipeline(repeats)
     with tempfile.TemporaryDirectory() as tmp:
@@ -296,7 +320,9 @@ def main() -> int:
         *(
             (
                 f"greedy video {k}",
-                f"{v['x_real_time']:.2f}x real time, {v['kB_per_video_s']:.1f} kB/s",
+                f"{v['x_real_time']:.2f}x real time, {v['kB_per_video_s']:.1f} kB/s, "
+                f"{v['cpu_s_per_video_s']:.2f} CPU s per s (ceiling "
+                f"{v['x_real_time_ceiling']:.2f}x)",
             )
             for k, v in g.items()
         ),
