@@ -49,6 +49,7 @@ HOLD_START = 0.5  # s of still frames showing the start state of each episode (a
 HOLD_END = 1.0  # s of still frames showing how it ended
 MAX_SPEED = 1000.0
 QUEUE_FRAMES = 3  # frames waiting for ffmpeg at most (each 2.7 MB at 720p)
+ENCODER_THREADS = 1  # x264's (its own choice, 0, is about 1.5 per core)
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,6 @@ class VideoSettings:
     fps: int = 30
     crf: int = 23
     preset: str = "veryfast"
-    encoder_threads: int = 1  # x264 threads (0: x264's own choice, about 1.5 per core)
     quality: str = "fast"
     camera: str = CAMERA
     layout: str = "single"
@@ -71,8 +71,6 @@ class VideoSettings:
             raise ValueError(f"fps must lie in 1..240, got {self.fps}")
         if not 0 <= self.crf <= 51:
             raise ValueError(f"crf must lie in 0..51, got {self.crf}")
-        if self.encoder_threads < 0:
-            raise ValueError(f"encoder threads must be >= 0, got {self.encoder_threads}")
         if self.quality not in QUALITIES:
             raise ValueError(f"quality must be one of {', '.join(QUALITIES)}, got {self.quality}")
         if self.layout not in LAYOUTS:
@@ -131,7 +129,7 @@ def cell_name(board: Board, cell: int) -> str:
 
 def open_writer(path: Path, settings: VideoSettings) -> Generator[None, np.ndarray, None]:
     """A started ffmpeg pipe taking RGB frames: libx264, yuv420p (what every player decodes),
-    crf, preset and threads from `settings`; `send` frames, then `close`."""
+    crf and preset from `settings`, ENCODER_THREADS; `send` frames, then `close`."""
     writer = imageio_ffmpeg.write_frames(
         str(path),
         (settings.width, settings.height),
@@ -143,7 +141,7 @@ def open_writer(path: Path, settings: VideoSettings) -> Generator[None, np.ndarr
         macro_block_size=2,
         output_params=[
             *("-crf", str(settings.crf), "-preset", settings.preset),
-            *("-threads", str(settings.encoder_threads)),
+            *("-threads", str(ENCODER_THREADS)),
         ],
         ffmpeg_log_level="error",
     )
