@@ -49,6 +49,7 @@ HOLD_START = 0.5  # s of still frames showing the start state of each episode (a
 HOLD_END = 1.0  # s of still frames showing how it ended
 MAX_SPEED = 1000.0
 QUEUE_FRAMES = 3  # frames waiting for ffmpeg at most (each 2.7 MB at 720p)
+ENCODER_THREADS = 1  # x264's (its own choice, 0, is about 1.5 per core)
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,7 @@ def cell_name(board: Board, cell: int) -> str:
 
 def open_writer(path: Path, settings: VideoSettings) -> Generator[None, np.ndarray, None]:
     """A started ffmpeg pipe taking RGB frames: libx264, yuv420p (what every player decodes),
-    crf and preset from `settings`; `send` frames, then `close`."""
+    crf and preset from `settings`, ENCODER_THREADS; `send` frames, then `close`."""
     writer = imageio_ffmpeg.write_frames(
         str(path),
         (settings.width, settings.height),
@@ -138,7 +139,10 @@ def open_writer(path: Path, settings: VideoSettings) -> Generator[None, np.ndarr
         pix_fmt_out="yuv420p",
         quality=None,
         macro_block_size=2,
-        output_params=["-crf", str(settings.crf), "-preset", settings.preset],
+        output_params=[
+            *("-crf", str(settings.crf), "-preset", settings.preset),
+            *("-threads", str(ENCODER_THREADS)),
+        ],
         ffmpeg_log_level="error",
     )
     writer.send(None)
@@ -209,8 +213,8 @@ class _Recorder:
             self.view.close()
             raise
 
-    def frame(self) -> np.ndarray:
-        self.last = self.view.render(self.marks, self.caption, self.progress)
+    def frame(self, whole: bool = False) -> np.ndarray:
+        self.last = self.view.render(self.marks, self.caption, self.progress, whole=whole)
         return self.last
 
     def tick(self) -> None:
@@ -222,8 +226,11 @@ class _Recorder:
             self._write(self.frame(), due)
 
     def hold(self, seconds: float) -> None:
-        """Still frames of the current state (rendered once), shortened by the speed-up."""
-        self._write(self.frame(), max(1, math.ceil(seconds / self.settings.speed * self.fps)))
+        """Still frames of the current state (rendered once, whole), shortened by the
+        speed-up."""
+        self._write(
+            self.frame(whole=True), max(1, math.ceil(seconds / self.settings.speed * self.fps))
+        )
         self.clock = self.frames * self.frame_dt
 
     @property
