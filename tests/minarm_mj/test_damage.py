@@ -37,10 +37,30 @@ def poses(scene):
     return out[::3]
 
 
-def thick(mask):
-    """Pixels of `mask` whose four neighbours are in it too: a region, not an edge's line."""
-    core = mask[1:-1, 1:-1]
-    return core & mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+def edges(image: np.ndarray) -> np.ndarray:
+    """Pixels within one pixel of a colour step (> 8 levels to a 4-neighbour)."""
+    img = image.astype(int)
+    step = np.zeros(img.shape[:2], dtype=bool)
+    dy = np.abs(img[1:] - img[:-1]).max(axis=2) > 8
+    dx = np.abs(img[:, 1:] - img[:, :-1]).max(axis=2) > 8
+    step[1:] |= dy
+    step[:-1] |= dy
+    step[:, 1:] |= dx
+    step[:, :-1] |= dx
+    near = step.copy()
+    near[1:] |= step[:-1]
+    near[:-1] |= step[1:]
+    near[:, 1:] |= step[:, :-1]
+    near[:, :-1] |= step[:, 1:]
+    return near
+
+
+def stale(damaged: np.ndarray, whole: np.ndarray) -> np.ndarray:
+    """Pixels that differ other than by rounding: a narrowed camera moves an edge by a
+    fraction of a pixel, so an edge both frames have may differ beside itself; a line or a
+    region that only one of them has (a stale trail, a shadow left behind) may not."""
+    off = np.abs(damaged.astype(int) - whole).max(axis=2) > 8
+    return off & ~(edges(damaged) & edges(whole))
 
 
 @pytest.mark.parametrize(("quality", "layout"), [("fast", "single"), ("high", "split")])
@@ -53,18 +73,23 @@ def test_frames_from_what_changed_look_like_whole_renders(scene, poses, quality,
     scene.set_board(Board.from_spec(CONFIG_A_SPEC).reset(6).black)
     shares = []
     try:
-        for i, q in enumerate(poses):
-            scene.data.qpos[:] = q
-            mujoco.mj_kinematics(scene.model, scene.data)
-            marks.add_tip(scene.data.site_xpos[scene.tip_site_id])
+        for i, q in enumerate([*poses, None]):
+            if q is None:  # the arm still, a trail across the board: only the lines changed
+                for cell in (0, len(scene.cell_centres) - 1):
+                    marks.add_tip(scene.cell_centres[cell] + (0.0, 0.0, 0.005))
+            else:
+                scene.data.qpos[:] = q
+                mujoco.mj_kinematics(scene.model, scene.data)
+                marks.add_tip(scene.data.site_xpos[scene.tip_site_id])
             if i == len(poses) // 2:  # the first touch: a cell turns white, an arrow appears
                 scene.set_cell_black(7, False)
                 marks.add_step(6, 7, wasted=False)
             a = damaged.render(marks, CAPTION, 5.0)
             b = whole.render(marks, CAPTION, 5.0, whole=True)
-            bad = np.abs(a.astype(int) - b).max(axis=2) > 8
-            assert not thick(bad).any(), f"frame {i}: a stale region, not rounding"
-            assert bad.mean() < 0.002, f"frame {i}: {bad.sum()} pixels off"
+            bad = stale(a, b)
+            assert not bad.any(), f"frame {i}: {bad.sum()} pixels stale, not rounding"
+            off = np.abs(a.astype(int) - b).max(axis=2) > 8
+            assert off.mean() < 0.002, f"frame {i}: {off.sum()} pixels off"
             for panel in damaged.panels:
                 r = panel.rendered
                 area = 0 if r is None else (r[2] - r[0]) * (r[3] - r[1])
