@@ -75,6 +75,10 @@ class ServoFault(BusError):
     """A servo reports a hardware error (overload, overheating, voltage) or lost its torque."""
 
 
+class JointOutsideLimits(BusError):
+    """A joint sits beyond the model's limits (moved by hand): torque on would drive it."""
+
+
 class ServoNotAnswering(LinkTimeout):
     """A servo stopped answering (no status packet after every retry)."""
 

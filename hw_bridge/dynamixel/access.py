@@ -236,6 +236,17 @@ class BusAccess:
         self._port: _Port | None = None
         self._status_bytes = 11 if protocol == 2 else 6  # a status packet without data
         self._table = X_TABLE if protocol == 2 else RX_TABLE
+        self.alerts_known = False  # a hardware error the caller knows of: take the data
+
+    @contextlib.contextmanager
+    def knowing_alerts(self) -> Iterator[None]:
+        """Calls whose statuses may carry a hardware error the caller has already latched
+        (DynamixelBridge's Fault.SERVO): the data of such a status is still the servo's."""
+        before, self.alerts_known = self.alerts_known, True
+        try:
+            yield
+        finally:
+            self.alerts_known = before
 
     def label(self, servo_id: int) -> str:
         return self.labels.get(servo_id, f"servo {servo_id}")
@@ -245,7 +256,10 @@ class BusAccess:
     def open(self) -> None:
         port = _Port(self.path)
         port.baudrate = self.baud
-        port.openPort()  # raises the transport's named errors
+        # raises the transport's named errors; False (port left unopened): a rate the SDK
+        # cannot set
+        if not port.openPort():
+            raise BusError(f"{self.path}: {self.baud} baud is not a rate the Dynamixel SDK can set")
         self._port = port
 
     def close(self) -> None:
@@ -287,14 +301,18 @@ class BusAccess:
             return call()
         except PORT_ERRORS as exc:
             self._reopen(exc)
+        try:
             return call()
+        except PORT_ERRORS as exc:  # gone again at once: the adapter is failing
+            self.close()
+            raise LinkLost(f"{self.path} went away twice in one request ({exc})") from exc
 
     # ---- errors --------------------------------------------------------------------------------
 
     def _check(self, servo_id: int, error: int, what: str) -> bool:
         """True when the status says "send again" (a damaged instruction packet)."""
         if self.protocol == 2:
-            if error & ERR2_ALERT:
+            if error & ERR2_ALERT and not self.alerts_known:
                 self._hardware_error(servo_id)
             code = error & 0x7F
             if code == ERR2_CRC:
@@ -302,11 +320,12 @@ class BusAccess:
             if code:
                 raise BusError(f"{self.label(servo_id)}: {what}: {ERR2_NAMES.get(code, code)}")
             return False
-        if error & ERR1_HARDWARE:
+        if error & ERR1_HARDWARE and not self.alerts_known:
             raise ServoFault(
                 f"{self.label(servo_id)} reports {error_names(ERR1_NAMES, error & ERR1_HARDWARE)}"
                 f" error: the servo shut its torque off; remove the cause, then power-cycle it"
             )
+        error &= ~ERR1_HARDWARE  # (known)
         if error & ERR1_CHECKSUM:
             return True
         if error:

@@ -21,10 +21,12 @@ events come from the measured pose by the model's touch rule (DeviceInfo.touch =
 
 from __future__ import annotations
 
+import contextlib
 import random
 import threading
 import time
 from collections import OrderedDict, deque
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,7 +55,9 @@ from hw_bridge.dynamixel.tables import (
     X_TABLE,
 )
 from hw_bridge.errors import (
+    BridgeError,
     BusError,
+    JointOutsideLimits,
     LimitsMismatch,
     LimitsOutOfRange,
     MoveTimeout,
@@ -138,6 +142,7 @@ class DynamixelBridge:
         self._done_result = m.DoneResult.REACHED
         self._done: OrderedDict[int, MoveDone] = OrderedDict()
         self._faults = 0
+        self._present: dict[int, int] = {}  # raw ticks of the last pose read
         self._events: list[BridgeEvent] = []
         self._q = q.copy()
         self._touching = self._config.touching(q)
@@ -156,11 +161,41 @@ class DynamixelBridge:
         return {i: int.from_bytes(d, "little", signed=signed) for i, d in data.items()}
 
     def _pose(self) -> np.ndarray:
-        """Present positions as joint angles."""
-        last = self._read_each("present_position", self.protocol == 2)
-        q = np.array([j.angle(last[j.servo_id]) for j in self.joints])
+        """Present positions as joint angles (with Fault.SERVO latched, from statuses that
+        carry its alert too)."""
+        with self._alerts_known():
+            self._present = self._read_each("present_position", self.protocol == 2)
+        q = np.array([j.angle(self._present[j.servo_id]) for j in self.joints])
         self._q = q
         return q
+
+    def _alerts_known(self) -> contextlib.AbstractContextManager[None]:
+        if self._faults & int(m.Fault.SERVO):
+            return self.access.knowing_alerts()
+        return contextlib.nullcontext()
+
+    @contextlib.contextmanager
+    def _latching(self) -> Iterator[None]:
+        """A servo that reports a hardware error latches Fault.SERVO (moves refused until
+        clear_fault): the others are held where they are, the move in hand ends ABORTED."""
+        try:
+            yield
+        except ServoFault:
+            self._faults |= int(m.Fault.SERVO)
+            self._hold_after_failure()
+            if self._pending is not None:
+                self._finish(m.DoneResult.ABORTED, self._q)
+            raise
+
+    def _hold_after_failure(self) -> None:
+        """Best effort: after a goal write that failed part-way or a servo fault, servos that
+        took a goal are moving; hold them (if the bus still answers and torque is on)."""
+        if self._faults & int(m.Fault.ESTOP):
+            return
+        with contextlib.suppress(BridgeError), self._alerts_known():
+            q = self._pose()
+            self._hold_here(q)
+            self._goal_urad = m.to_urad(q).astype(np.int64)
 
     # ---- connection ----------------------------------------------------------------------------
 
@@ -230,8 +265,10 @@ class DynamixelBridge:
                 self._limits = self._servo_limits()
                 self._configure()
                 q = self._pose()
+                present = self._present
                 self._reset_state(q)
-                self._hold_here(q)
+                self._present = present
+                self._hold_present(q)
                 self._set_torque(True)
             except BaseException:
                 self.access.close()
@@ -348,6 +385,21 @@ class DynamixelBridge:
         if off:
             raise ServoFault(f"{', '.join(off)}: torque did not turn {'on' if on else 'off'}")
 
+    def _hold_present(self, q: np.ndarray) -> None:
+        """Goal = the pose just read, before torque goes on; refused for a joint beyond its
+        limits (moved there by hand): its goal would be the servo's limit, and torque on
+        would drive it there."""
+        for k, j in enumerate(self.joints):
+            lo, hi = self._limits[j.servo_id]
+            if not lo <= self._present[j.servo_id] <= hi:
+                lower, upper = float(self._config.lower[k]), float(self._config.upper[k])
+                raise JointOutsideLimits(
+                    f"{j.label} is at {q[k]:+.3f} rad, outside its limits [{lower:+.3f}, "
+                    f"{upper:+.3f}]: torque on would drive it to the limit; move it inside by "
+                    "hand and try again"
+                )
+        self._hold_here(q)
+
     def _hold_here(self, q: np.ndarray) -> None:
         """Goal = present pose (before torque goes on, or to stop)."""
         ticks = self._to_ticks(q)
@@ -406,7 +458,7 @@ class DynamixelBridge:
         self, target_id: int, q: np.ndarray, duration: float, *, clamp: bool = False
     ) -> MoveAck:
         q_urad, duration_ms = move_request(self._config, target_id, q, duration)
-        with self._lock:
+        with self._lock, self._latching():
             busy = self._pending is not None and not self._poll_done()
             refused = gate_move(target_id, self._last_target, self._faults, busy)
             if refused is None and duration_ms > MAX_PROFILE_MS:
@@ -425,7 +477,11 @@ class DynamixelBridge:
             ticks = self._to_ticks(target)
             before = self.access.counters.retries
             origin = self._ticks
-            self._write_goals(ticks, plan.duration_ms, origin)
+            try:
+                self._write_goals(ticks, plan.duration_ms, origin)
+            except BridgeError:  # some servos may have taken it: none may run untracked
+                self._hold_after_failure()
+                raise
             self._ticks = ticks
             self._pending = _Move(
                 target_id, ticks, origin, plan.q_urad, plan.duration_ms, time.monotonic()
@@ -533,7 +589,7 @@ class DynamixelBridge:
         if wait > 0:
             time.sleep(wait)
         while True:
-            with self._lock:
+            with self._lock, self._latching():
                 done = self._done.get(target_id)
                 if done is None and self._pending is not None and self._poll_done():
                     done = self._done.get(target_id)
@@ -548,7 +604,7 @@ class DynamixelBridge:
     # ---- the rest of the Bridge ------------------------------------------------------------------
 
     def status(self) -> BridgeStatus:
-        with self._lock:
+        with self._lock, self._latching():
             if self._pending is not None:
                 self._poll_done()
             q = self._pose()
@@ -569,7 +625,7 @@ class DynamixelBridge:
             )
 
     def measured_joints(self) -> np.ndarray:
-        with self._lock:
+        with self._lock, self._latching():
             return m.from_urad(m.to_urad(self._pose()))
 
     def events(self) -> list[BridgeEvent]:
@@ -585,7 +641,7 @@ class DynamixelBridge:
 
     def stop(self) -> None:
         """Hold the present pose: every goal becomes where its joint is now."""
-        with self._lock:
+        with self._lock, self._latching():
             q = self._pose()
             if self._faults & int(m.Fault.ESTOP) == 0:
                 self._hold_here(q)
@@ -608,7 +664,7 @@ class DynamixelBridge:
     def clear_estop(self) -> None:
         with self._lock:
             if self._faults & int(m.Fault.ESTOP):
-                self._hold_here(self._pose())  # torque on moves nothing
+                self._hold_present(self._pose())  # torque on moves nothing
                 self._set_torque(True)
             self._faults &= ~int(m.Fault.ESTOP)
 
@@ -621,6 +677,6 @@ class DynamixelBridge:
                         self._read_reg(j.servo_id, "hardware_error_status")
                     except ServoFault:
                         self.access.reboot(j.servo_id)
-            self._hold_here(self._pose())
+            self._hold_present(self._pose())
             self._set_torque(True)
             self._faults &= ~int(m.Fault.WATCHDOG | m.Fault.SERVO)

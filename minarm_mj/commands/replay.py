@@ -32,7 +32,7 @@ import numpy as np
 from hw_bridge import messages as m
 from hw_bridge.bridge import MAX_DURATION_MS, Bridge, DeviceInfo
 from hw_bridge.dynamixel.bridge import MAX_PROFILE_MS, DynamixelBridge
-from hw_bridge.dynamixel.bus_file import BusFile, read_bus
+from hw_bridge.dynamixel.bus_file import SDK_BAUDS, BusFile, read_bus
 from hw_bridge.errors import BridgeError, BusError, IncompatibleFirmware
 from hw_bridge.replay import (
     CellGrid,
@@ -298,6 +298,8 @@ def _check_options(args: argparse.Namespace) -> BusFile | None:
         )
     if args.baud is not None and args.baud <= 0:
         raise UsageError("--baud must be positive")
+    if args.baud is not None and args.bus and args.baud not in SDK_BAUDS:
+        raise UsageError(f"--baud {args.baud} is not a rate the Dynamixel SDK can set")
     if not args.dry_run and not args.port and not args.bus:
         raise UsageError("--port is required (sim, or a serial port), unless --dry-run")
     if args.bus is None:

@@ -108,6 +108,7 @@ def _broken(bus: BusFile, **change: object) -> BusFile:
         ("hardware", "hardware error (overload)"),
         ("limits", "outside the XM430-W350's 0..4095"),
         ("protocol", "no servo answered"),
+        ("outside", "servo 2 (shoulder_pitch) is at +1.950 rad, outside its limits"),
     ],
 )
 def test_a_bus_that_is_not_the_bus_file_is_refused_before_anything_moves(
@@ -123,6 +124,8 @@ def test_a_bus_that_is_not_the_bus_file_is_refused_before_anything_moves(
         emu.overload(4)
     elif case == "limits":
         bus = _broken(bus, offset=bus.joints[2].offset + 1500)
+    elif case == "outside":  # moved there by hand: torque on would drive it to the limit
+        emu.place_by_hand(emu.config.home + np.eye(7)[1] * (1.95 - emu.config.home[1]))
     else:
         rx = BusEmulator(emu.arm, "dynamixel-1", seed=1)  # a mounting to borrow
         bus = dataclasses.replace(true_bus(rx, emu.port), protocol=1)
