@@ -1,8 +1,9 @@
 """Calibration of a servo bus: which servo drives which joint, which way, from which zero.
 
 A servo measures only its own rotation, so its direction relative to the model's joint
-axis and its zero need an outside reference: the person holding the arm. With the torque
-off everywhere, the arm is held at the model's home pose (offsets: the raw ticks there),
+axis and its zero need an outside reference: the person holding the arm. The person first
+takes the arm's weight (a real arm whose servos let go falls); then, with the torque off
+everywhere, the arm is held at the model's home pose (offsets: the raw ticks there),
 then each joint in turn is jogged a little by hand in its positive direction: the one servo
 whose reading moved is that joint's servo, and the sign of its change is its direction
 (guarded: exactly one unassigned servo moved, by a jog's amount). Last, the arm is held at
@@ -38,6 +39,10 @@ class CalibrationError(BusError):
 
 class Operator(Protocol):
     """The person at the arm (a prompt on the CLI; the emulator's hands in tests)."""
+
+    def release(self) -> None:
+        """Support the arm: every servo's torque goes off next."""
+        ...
 
     def hold_home(self) -> None:
         """Put the arm at the model's home pose and keep it there."""
@@ -111,6 +116,7 @@ def calibrate(
             f"{config.n} joints: check power, wiring and ids"
         )
     ids = list(models)
+    operator.release()
     _prepare(access, protocol, ids)
     operator.hold_home()
     home = _raw(access, protocol, ids)

@@ -474,5 +474,16 @@ class BusEmulator(PtyDevice):
     def place_by_hand(self, q: np.ndarray) -> None:
         self.submit(lambda: self.bus.place_by_hand(q))
 
+    def jog_by_hand(self, joint: int, delta: float) -> None:
+        """Someone turns one joint by hand from where it is now (read and placed on the
+        loop, so no step of the arm comes in between)."""
+
+        def jog() -> None:
+            q = self.arm.measured()
+            q[joint] += delta
+            self.bus.place_by_hand(q)
+
+        self.submit(jog)
+
     def overload(self, joint: int) -> None:
         self.submit(lambda: self.bus.overload(joint))

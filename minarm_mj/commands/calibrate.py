@@ -37,17 +37,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-id", type=int, default=20, help="Protocol 1.0: ping ids 0..N (20)")
 
 
+def _ask(text: str) -> None:
+    """An instruction on stderr (stdout carries the bus file's path), then Enter."""
+    print(text, end="", file=sys.stderr, flush=True)
+    input()
+
+
 class PromptOperator:
     """Instructions on stderr; Enter when done."""
 
+    def release(self) -> None:
+        _ask(
+            "Every servo's torque goes off next and the arm will not hold itself up: support "
+            "it by hand and press Enter: "
+        )
+
     def hold_home(self) -> None:
-        input(
+        _ask(
             "Torque is off. Hold the arm at the model's home pose (minarm model --info shows "
             "it) and press Enter: "
         )
 
     def jog(self, joint: str) -> None:
-        input(
+        _ask(
             f"Move {joint} by hand 5-20 degrees in its positive direction (the model's joint "
             "axis, right-hand rule), keep the other joints still, and press Enter: "
         )

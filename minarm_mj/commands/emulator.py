@@ -84,9 +84,8 @@ def _hands(emu: BusEmulator) -> None:
             if words == ["home"]:
                 emu.place_by_hand(emu.config.home)
             elif len(words) in (2, 3) and words[0] == "jog" and words[1] in names:
-                q = emu.arm.measured()
-                q[names.index(words[1])] += math.radians(float(words[2]) if words[2:] else 10.0)
-                emu.place_by_hand(q)
+                degrees = float(words[2]) if words[2:] else 10.0
+                emu.jog_by_hand(names.index(words[1]), math.radians(degrees))
             elif words:
                 print(f"hands: 'home' or 'jog JOINT [DEG]' ({', '.join(names)})", file=sys.stderr)
                 continue

@@ -25,6 +25,11 @@ class Hands:
         self.names = emu.config.joint_names
         self.drift = np.zeros(len(self.names))
 
+    released = False
+
+    def release(self) -> None:
+        self.released = True
+
     def hold_home(self) -> None:
         self.emu.place_by_hand(self.emu.config.home + self.drift)
         self.drift[:] = 0.0
@@ -48,11 +53,19 @@ def test_calibration_recovers_every_drawn_offset_and_direction(
 ) -> None:
     emu = make_bus(protocol, seed=seed)
     emu.bus.servos[0]["return_delay_time"] = 250  # as shipped; calibration sets 0
+    for servo in emu.servos:  # a powered arm holds itself up
+        servo["torque_enable"] = 1
     hands = Hands(emu)
-    prompts = iter(["home", *emu.config.joint_names, "home"])
+    prompts = iter(["support", "home", *emu.config.joint_names, "home"])
 
-    def person(prompt: str) -> str:
+    def person(prompt: str = "") -> str:
         step = next(prompts)
+        assert prompt == ""  # input() would print it on stdout, where the file's path goes
+        prompt = capsys.readouterr().err
+        if step == "support":  # the person takes the arm's weight before anything lets go
+            assert "support it" in prompt and all(s.torque for s in emu.servos)
+            hands.release()
+            return ""
         hands.hold_home() if step == "home" else hands.jog(step)
         assert (step in prompt) or ("home pose" in prompt)
         return ""
@@ -62,6 +75,7 @@ def test_calibration_recovers_every_drawn_offset_and_direction(
     number = "2" if protocol == "dynamixel" else "1"
     code = main(["calibrate", "--port", emu.port, "--out", str(out), "--protocol", number])
     assert code == 0, capsys.readouterr().err
+    assert capsys.readouterr().out.strip() == str(out) and hands.released
     bus = read_bus(out)
     assert [(j.servo_id, j.model.name, j.direction, j.offset) for j in bus.joints] == _truth(emu)
     assert [j.name for j in bus.joints] == list(emu.config.joint_names)

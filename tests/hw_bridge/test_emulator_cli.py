@@ -94,7 +94,10 @@ def test_bus_emulator_command_calibrate_and_replay_on_the_bus(
         assert proc.stdout.readline().strip() == str(link)
         proc.stderr.readline()  # the banner
 
-        def hands(prompt: str) -> str:
+        def hands(prompt: str = "") -> str:
+            prompt += capsys.readouterr().err  # the prompt goes to stderr, not stdout
+            if "support it" in prompt:  # before the torque goes off: nothing to type
+                return ""
             words = next(
                 (n for n in model_arm_config().joint_names if f"Move {n} " in prompt), None
             )
