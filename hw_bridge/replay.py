@@ -8,7 +8,9 @@ model's home pose at a capped speed (its duration planned from the measured pose
 real arm left anywhere comes home slowly), approaches the hover pose of the start cell and
 ends with a retreat to the hover pose of the last pressed cell. A stop request (Ctrl-C)
 lets the leg in hand end, stops the arm, and brings it back to rest at the home pose at the
-ease-in speed; the log's end record says "interrupted". Target ids go up by one per MOVE
+ease-in speed, from a press first straight up to the cell's hover pose (a joint-space path
+from the board to home can sweep the tip across it); the log's end record says
+"interrupted". Target ids go up by one per MOVE
 from the device's last accepted id + 1; a move that a device reset aborted on the way is
 sent again (the same absolute pose) under the next id, and the step lists the aborted ids.
 Any other abort (STOP, e-stop, watchdog, servo fault) ends the replay: a person decides.
@@ -280,6 +282,7 @@ class _Replay:
         self.base = self.next_id = st.last_target + 1
         self.touching = task.model.touching(st.q_measured)
         self.state = task.start
+        self.last_move: PlannedMove | None = None  # the last leg completed
         self.ret = 0.0
         self.visited: list[int | None] = []
         self.reissued: list[int] = []
@@ -324,15 +327,25 @@ class _Replay:
                 mv = dataclasses.replace(mv, duration=ease_duration(q, mv.q_cmd))
             self.step(mv)
             self.steps_done = mv.step
+            self.last_move = mv
         return True
 
     def to_rest(self, step: int) -> None:
-        """Stop, then back to the home pose at the ease-in speed (after a stop request)."""
+        """Stop, then back to the home pose at the ease-in speed (after a stop request);
+        from a press, first up to the hover pose of that cell (its transfer's target)."""
         self.bridge.stop()
-        q = self.bridge.status().q_measured
-        home = self.task.model.home
-        rest = PlannedMove(step, -1, -1, REST, np.asarray(home, float), ease_duration(q, home))
-        self.step(rest)
+        last = self.last_move
+        poses = [(-1, np.asarray(self.task.model.home, float))]
+        if last is not None and last.phase == PRESS:
+            hover = next(
+                mv.q_cmd
+                for mv in reversed(self.task.moves[: last.step - 1])
+                if mv.phase == TRANSFER and mv.cell == last.cell
+            )
+            poses.insert(0, (last.cell, hover))
+        for k, (cell, pose) in enumerate(poses):
+            q = self.bridge.status().q_measured
+            self.step(PlannedMove(step + k, -1, cell, REST, pose, ease_duration(q, pose)))
 
     def _send(self, mv: PlannedMove, record: dict[str, Any]) -> tuple[MoveAck, MoveDone]:
         """One MOVE with a fresh target id, answered and completed; refused -> ReplayError."""

@@ -290,12 +290,14 @@ def test_compare_tells_how_each_move_ended_and_quantises_by_the_coarser_log(
     assert any("q_exec" in d for d in compare_logs(base, bus).differences)
 
 
-@pytest.mark.parametrize("where", ["sim", "bus"])
+@pytest.mark.parametrize(("where", "stop_at"), [("sim", 4), ("bus", 4), ("sim", 6), ("bus", 6)])
 def test_a_stop_request_ends_the_leg_stops_and_returns_to_rest(
-    where: str, scene: Scene, task: ReplayTask, make_bus, tmp_path: Path
+    where: str, stop_at: int, scene: Scene, task: ReplayTask, make_bus, tmp_path: Path
 ) -> None:
     """Ctrl-C's path: the replay sees the request before its next leg, stops the arm and
-    brings it home at the ease-in speed; the log ends "interrupted"."""
+    brings it home at the ease-in speed; the log ends "interrupted". Stopped after a press
+    (step 4), the tip first goes up to the cell's hover pose, off the board; after a
+    transfer (step 6, at hover) straight home."""
     import threading
 
     from hw_bridge.replay import REST, ReplayInterrupted
@@ -308,9 +310,9 @@ def test_a_stop_request_ends_the_leg_stops_and_returns_to_rest(
     stop = threading.Event()
     moves = bridge.move
 
-    def move_then_ask_to_stop(target_id, q, duration, **kw):  # Ctrl-C during step 4
+    def move_then_ask_to_stop(target_id, q, duration, **kw):  # Ctrl-C during that step
         ack = moves(target_id, q, duration, **kw)
-        if target_id == 4:
+        if target_id == stop_at:
             stop.set()
         return ack
 
@@ -323,7 +325,14 @@ def test_a_stop_request_ends_the_leg_stops_and_returns_to_rest(
     finally:
         bridge.close()
     log = read_log(tmp_path / "stopped.jsonl")
-    assert log.end["status"] == "interrupted" and log.end["steps"] == 4
-    assert [s["phase"] for s in log.steps][-1] == REST and len(log.steps) == 5
+    assert log.end["status"] == "interrupted" and log.end["steps"] == stop_at
+    assert [mv.phase for mv in task.moves[2:6]] == ["transfer", "press", "lift", "transfer"]
+    rests = log.steps[stop_at:]
+    assert [s["phase"] for s in rests] == [REST] * len(rests)
+    if stop_at == 4:  # up first, to the hover pose of the pressed cell
+        assert len(rests) == 2 and rests[0]["q_cmd"] == task.moves[2].q_cmd.tolist()
+        assert not rests[0]["touching"] and rests[0]["done"] == "reached"
+    else:
+        assert len(rests) == 1
     assert log.steps[-1]["q_cmd"] == scene.kin.home.tolist() and log.steps[-1]["done"] == "reached"
     assert np.allclose(home, scene.kin.home, atol=2e-3)
