@@ -14,8 +14,11 @@ increasing, an old one is DUPLICATE.
 
 How a move ended is read from the servos once they stop moving: Protocol 2.0's Moving
 Status (In-Position: REACHED; Following Error: TIMEOUT; neither: STALL, held short of the
-goal); Protocol 1.0 has no such register: a servo still loaded after it stopped is held
-(STALL), one still moving past the settle time TIMEOUT. A servo bus senses no touch: touch
+goal); Protocol 1.0 has no such register: a press (a goal in the board) that stopped with
+a servo still loaded is held by the board (STALL), any move that stopped far short of its
+goal is held by something (STALL), one still moving past the settle time TIMEOUT; a free
+move that stopped near its goal is REACHED, however loaded (a real arm's servos carry its
+weight at rest). A servo bus senses no touch: touch
 events come from the measured pose by the model's touch rule (DeviceInfo.touch = "pose").
 """
 
@@ -71,7 +74,8 @@ MAX_PROFILE_MS = 32737  # Profile Velocity's range in time-based mode
 POLL_S = (0.02, 0.1)  # between polls after a profile ends: 1/20 of the move, within these
 SETTLE_S = 0.5  # the protocol's settle time after the profile, before TIMEOUT
 DEADLINE_MARGIN_S = 0.5
-STALL_LOAD = 0.006  # Protocol 1.0: Present Load above this share of the maximum = held
+STALL_LOAD = 0.006  # Protocol 1.0: a press loaded above this share of the maximum = held
+HELD_TICKS = 8  # Protocol 1.0: a servo stopped this far off its goal is held (RX: 41 mrad)
 STOP_MS = 100  # a STOP's profile: from where the setpoint is to the present pose
 DONE_KEPT = 64  # completed moves remembered for a late wait_done
 
@@ -525,9 +529,11 @@ class DynamixelBridge:
                 result = m.DoneResult.TIMEOUT
             else:
                 result = m.DoneResult.STALL
-        else:
-            held = max(v & 1023 for v in extra.values()) > STALL_LOAD * 1023
-            result = m.DoneResult.STALL if held else m.DoneResult.REACHED
+        else:  # gravity loads a real arm's servos at rest: load says "held" on a press only
+            pressed = self._config.touching(m.from_urad(p.q_urad))
+            loaded = max(v & 1023 for v in extra.values()) > STALL_LOAD * 1023
+            far = any(abs(pose[i] - t) > HELD_TICKS for i, t in p.ticks.items())
+            result = m.DoneResult.STALL if far or (pressed and loaded) else m.DoneResult.REACHED
         q = np.array([j.angle(pose[j.servo_id]) for j in self.joints])
         self._q = q
         self._finish(result, q)

@@ -175,6 +175,9 @@ class ServoBus:
         self.muted = 0  # the last servo a mute fault silenced, and the last overloaded one
         self.overloaded = 0
         self.rewrites = 0  # goal writes that repeated the register's value (moved nothing)
+        # a load each servo carries besides its effort (share of the maximum, signed): the
+        # weight of a real arm's links, which the model's gravity compensation takes away
+        self.weight = np.zeros(self.config.n)
         self._host: PtyDevice | None = None
         self._splitter = Splitter(self.protocol)
         self._t0 = time.monotonic()
@@ -278,7 +281,7 @@ class ServoBus:
         j = servo.joint
         profiling, in_position = bool(profiling_all[j]), bool(in_position_all[j])
         timed_out = timeout and not in_position
-        effort = float(effort_all[j]) * servo.direction
+        effort = float(np.clip(effort_all[j] + self.weight[j], -1.0, 1.0)) * servo.direction
         servo["present_position"] = self._present(servo, q)
         if self.protocol == 2:
             servo["moving"] = int(busy)

@@ -212,3 +212,20 @@ def test_estop_cuts_torque_on_the_whole_bus_and_stop_holds(
     assert all(s.torque for s in emu.servos)
     assert bridge.move(4, table.hover[1], 0.6).accepted
     assert bridge.wait_done(4).result.name == "REACHED"
+
+
+def test_protocol_1_tells_a_press_held_by_the_board_from_an_arm_carrying_its_weight(
+    scene: Scene, short_task, make_bus, tmp_path: Path
+) -> None:
+    """A real RX arm's servos carry the links' weight at rest (the emulator's model is
+    gravity-compensated): a fifth of the maximum load on every servo must not make a free
+    move a STALL; the presses still are, as in the simulator."""
+    emu = make_bus("dynamixel-1")
+    emu.submit(lambda: emu.bus.weight.__setitem__(slice(None), 0.2))
+    replay_to(emu.port, scene, short_task, tmp_path / "bus.jsonl", true_bus(emu))
+    replay_to("sim", scene, short_task, tmp_path / "sim.jsonl")
+    a, b = read_log(tmp_path / "bus.jsonl"), read_log(tmp_path / "sim.jsonl")
+    done = [s["done"] for s in a.steps]
+    assert done == [s["done"] for s in b.steps] and {"reached", "stall"} <= set(done)
+    result = compare_logs(a, b)
+    assert result.equal, result.differences
