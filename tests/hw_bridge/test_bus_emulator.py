@@ -203,12 +203,14 @@ def test_a_muted_servo_misses_its_status_packets_then_answers(sdk) -> None:
 
 def test_a_lost_status_packet_of_a_sync_read_is_one_servo_only(sdk) -> None:
     emu, port, ph = sdk(faults="drop_tx@1")
-    answers = []
     ph.syncReadTx(port, 132, 4, list(IDS), 7, False)
-    for i in IDS:
-        _, result, _ = ph.readRx(port, i, 4)
-        answers.append(result == COMM_SUCCESS)
-    assert answers.count(False) >= 1 and sum(answers) >= 1
+    answered = []  # every status packet that came (the SDK's readRx would skip the next
+    while True:  # servo's while it looks for the lost one)
+        packet, result = ph.rxPacket(port, False)
+        if result != COMM_SUCCESS:
+            break
+        answered.append(packet[4])
+    assert len(answered) == len(IDS) - 1 and set(answered) < set(IDS), answered
     group = GroupSyncRead(port, ph, 132, 4)
     for i in IDS:
         group.addParam(i)

@@ -20,8 +20,12 @@ from minarm_mj.physics_arm import model_arm_config
 class Hands:
     """The person at the emulated arm: home pose, then a jog of the joint asked for."""
 
-    def __init__(self, emu: BusEmulator, jog: float = 0.15, also: str | None = None) -> None:
-        self.emu, self.jog_by, self.also = emu, jog, also
+    def __init__(
+        self, emu: BusEmulator, jog: float = 0.15, also: str | None = None, only: str | None = None
+    ) -> None:
+        """`also`: that joint's neighbour moves with it; `only`: this joint is jogged
+        whichever is asked for."""
+        self.emu, self.jog_by, self.also, self.only = emu, jog, also, only
         self.names = emu.config.joint_names
         self.drift = np.zeros(len(self.names))
 
@@ -36,7 +40,7 @@ class Hands:
 
     def jog(self, joint: str) -> None:
         q = self.emu.arm.measured()
-        q[self.names.index(joint)] += self.jog_by
+        q[self.names.index(self.only or joint)] += self.jog_by
         if joint == self.also:
             q[(self.names.index(joint) + 1) % len(q)] += self.jog_by
         self.emu.place_by_hand(q)
@@ -118,12 +122,24 @@ def test_a_home_pose_not_kept_is_caught_by_the_read_back(make_bus) -> None:
         access.close()
 
 
-def test_a_tiny_jog_is_not_taken_for_a_direction(make_bus) -> None:
+@pytest.mark.parametrize(
+    ("hands", "message"),
+    [
+        ({"jog": 0.01}, r"servo \d+ moved 0.01 rad \(a jog is 0.03..1.0 rad"),  # 6.5 ticks
+        ({"jog": 1.2}, r"servo \d+ moved 1.20 rad \(a jog is 0.03..1.0 rad"),
+        ({"only": "shoulder_yaw"}, r"jogging shoulder_pitch: servo 1 already assigned"),
+    ],
+)
+def test_a_jog_that_is_no_jog_of_a_new_joint_is_refused(
+    hands: dict[str, object], message: str, make_bus
+) -> None:
+    """Too small a jog (above the still hands' 3 ticks, under 0.03 rad), a swing, and the
+    servo of a joint already done moved again."""
     emu = make_bus("dynamixel", seed=3)
     access = _access(emu)
     try:
-        with pytest.raises(CalibrationError, match="exactly one servo should move"):
-            calibrate(access, model_arm_config(), Hands(emu, jog=0.004))
+        with pytest.raises(CalibrationError, match=message):
+            calibrate(access, model_arm_config(), Hands(emu, **hands))  # type: ignore[arg-type]
     finally:
         access.close()
 

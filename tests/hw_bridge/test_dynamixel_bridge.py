@@ -229,3 +229,29 @@ def test_protocol_1_tells_a_press_held_by_the_board_from_an_arm_carrying_its_wei
     assert done == [s["done"] for s in b.steps] and {"reached", "stall"} <= set(done)
     result = compare_logs(a, b)
     assert result.equal, result.differences
+
+
+def test_the_ease_in_from_a_pose_left_by_hand_is_capped_at_the_ease_speed(
+    scene: Scene, short_task, make_bus, tmp_path: Path
+) -> None:
+    """0.3 rad off home on one joint: the ease-in takes 1.875 * 0.3 / 0.25 = 2.25 s, rounded
+    up to 2.3 s, and the servos are given exactly that profile (peak 0.245 rad/s)."""
+    from hw_bridge.replay import EASE_SPEED, ReplayLog, replay
+
+    emu = make_bus("dynamixel")
+    off = np.array([0.3, -0.1, 0.05, 0.0, 0.2, 0.0, -0.1])
+    emu.place_by_hand(emu.config.home + off)
+    task = dataclasses.replace(short_task, moves=short_task.moves[:1])  # the ease-in alone
+    bridge = DynamixelBridge(true_bus(emu), scene_arm_config(scene))
+    try:
+        info = bridge.connect()
+        with ReplayLog(tmp_path / "ease.jsonl") as log:
+            replay(bridge, info, task, log)
+    finally:
+        bridge.close()
+    (step,) = read_log(tmp_path / "ease.jsonl").steps
+    assert step["phase"] == "ease_in" and step["duration_cmd"] == 2.3 and step["done"] == "reached"
+    profiles = {c.profile for c in emu.record if c.torque}
+    assert profiles == {2300}  # Profile Velocity, time-based: the span in ms
+    assert 1.875 * np.max(np.abs(off)) / 2.3 <= EASE_SPEED
+    assert np.allclose(emu.arm.measured(), emu.config.home, atol=2e-3)
