@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hw_bridge import messages as m
-from hw_bridge.dynamixel.packets import Splitter
+from hw_bridge.dynamixel.packets import PING, Instruction, Splitter
 from hw_bridge.dynamixel.tables import (
     FOLLOWING_ERROR,
     IN_POSITION,
@@ -223,9 +223,24 @@ class ServoBus:
         self._splitter = Splitter(self.protocol)
 
     def split(self, data: bytes, now: float) -> list[bytes]:
-        for servo in self.servos:  # a muted servo counts the bus's packets, not its own
-            servo.mute = max(0.0, servo.mute - 1)
         return self._splitter.feed(data, now)
+
+    read_instructions: ClassVar[frozenset[int]] = frozenset()  # answered at level 1
+
+    def serve(
+        self, ins: Instruction, kinds: dict[str, float | None], now: float
+    ) -> list[tuple[bytes, float]]:
+        """One request: the bus's faults, the registers as the arm is now, the replies."""
+        for servo in self.servos:  # a muted servo counts the bus's requests, not its own
+            servo.mute = max(0.0, servo.mute - 1)
+        self.faults_for(kinds)
+        self.arm.catch_up(now)
+        self.snapshot()  # registers report the arm as it is now
+        replies = self._dispatch(ins, now, self.host.counters.rx_packets)
+        return self.answering(replies, ins.inst in self.read_instructions, ins.inst == PING)
+
+    def _dispatch(self, ins: Instruction, now: float, packet: int) -> list[tuple[Servo, bytes]]:
+        raise NotImplementedError
 
     def tick(self, now: float) -> None:
         host = self.host

@@ -25,6 +25,7 @@ from hw_bridge.emulator.bus import Servo, ServoBus
 
 class Protocol1Bus(ServoBus):
     protocol = 1
+    read_instructions = frozenset({p.READ})
     errors: ClassVar[dict[str, int]] = {
         "access": ERR1_RANGE,
         "length": ERR1_INSTRUCTION,
@@ -39,16 +40,6 @@ class Protocol1Bus(ServoBus):
             # the header and ID survived: that servo answers with the checksum bit
             return p.Instruction(packet[2], -1, b"")
         return ins
-
-    def serve(
-        self, ins: p.Instruction, kinds: dict[str, float | None], now: float
-    ) -> list[tuple[bytes, float]]:
-        self.faults_for(kinds)
-        self.arm.catch_up(now)
-        self.snapshot()
-        packet = self.host.counters.rx_packets
-        replies = self._dispatch(ins, now, packet)
-        return self.answering(replies, ins.inst == p.READ, ins.inst == p.PING)
 
     def _status(self, servo: Servo, error: int = 0, params: bytes = b"") -> tuple[Servo, bytes]:
         return servo, p.packet1(servo["id"], error | servo.hardware_error, params)

@@ -35,6 +35,7 @@ def _word(data: bytes, at: int) -> int:
 
 class Protocol2Bus(ServoBus):
     protocol = 2
+    read_instructions = frozenset({p.READ, p.SYNC_READ, p.BULK_READ})
     errors: ClassVar[dict[str, int]] = {
         "access": ERR2_ACCESS,
         "length": ERR2_DATA_LENGTH,
@@ -46,16 +47,6 @@ class Protocol2Bus(ServoBus):
 
     def parse(self, packet: bytes) -> p.Instruction | None:
         return p.parse2(packet)
-
-    def serve(self, ins: p.Instruction, kinds: dict[str, float | None], now: float) -> list[bytes]:
-        self.faults_for(kinds)
-        self.arm.catch_up(now)
-        self.snapshot()  # registers report the arm as it is now
-        packet = self.host.counters.rx_packets
-        replies = self._dispatch(ins, now, packet)
-        return self.answering(
-            replies, ins.inst in (p.READ, p.SYNC_READ, p.BULK_READ), ins.inst == p.PING
-        )
 
     def _status(self, servo: Servo, error: int = 0, params: bytes = b"") -> Reply:
         alert = ERR2_ALERT if servo.hardware_error else 0

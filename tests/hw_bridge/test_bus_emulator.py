@@ -201,6 +201,23 @@ def test_a_muted_servo_misses_its_status_packets_then_answers(sdk) -> None:
     assert all(ph.ping(port, i)[1] == COMM_SUCCESS for i in IDS)
 
 
+def test_a_mute_lasts_k_requests_however_the_bytes_arrive(sdk) -> None:
+    """Faults are reproducible by packet count: four pings in one write are four requests
+    (a loaded host's kernel hands several packets over in one read)."""
+    emu, port, ph = sdk(faults="mute@1:4")
+    ph.ping(port, 1)
+    muted = emu.bus.muted
+    port.ser.write(p.packet2(muted, p.PING) * 4)  # requests 2..5: silent for 2, 3 and 4
+    port.setPacketTimeoutMillis(200)
+    answers = []
+    while True:
+        packet, result = ph.rxPacket(port, False)
+        if result != COMM_SUCCESS:
+            break
+        answers.append(packet[4])
+    assert answers == [muted]
+
+
 def test_a_lost_status_packet_of_a_sync_read_is_one_servo_only(sdk) -> None:
     emu, port, ph = sdk(faults="drop_tx@1")
     ph.syncReadTx(port, 132, 4, list(IDS), 7, False)
