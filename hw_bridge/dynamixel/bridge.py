@@ -147,6 +147,7 @@ class DynamixelBridge:
         self._done: OrderedDict[int, MoveDone] = OrderedDict()
         self._faults = 0
         self._present: dict[int, int] = {}  # raw ticks of the last pose read
+        self._q_fresh = False  # the pose was read during this call
         self._events: list[BridgeEvent] = []
         self._q = q.copy()
         self._touching = self._config.touching(q)
@@ -170,7 +171,7 @@ class DynamixelBridge:
         with self._alerts_known():
             self._present = self._read_each("present_position", self.protocol == 2)
         q = np.array([j.angle(self._present[j.servo_id]) for j in self.joints])
-        self._q = q
+        self._q, self._q_fresh = q, True
         return q
 
     def _alerts_known(self) -> contextlib.AbstractContextManager[None]:
@@ -535,7 +536,7 @@ class DynamixelBridge:
             far = any(abs(pose[i] - t) > HELD_TICKS for i, t in p.ticks.items())
             result = m.DoneResult.STALL if far or (pressed and loaded) else m.DoneResult.REACHED
         q = np.array([j.angle(pose[j.servo_id]) for j in self.joints])
-        self._q = q
+        self._q, self._q_fresh = q, True
         self._finish(result, q)
         return True
 
@@ -611,9 +612,10 @@ class DynamixelBridge:
 
     def status(self) -> BridgeStatus:
         with self._lock, self._latching():
+            self._q_fresh = False
             if self._pending is not None:
                 self._poll_done()
-            q = self._pose()
+            q = self._q if self._q_fresh else self._pose()  # a full read has the pose
             if self._pending is None and self._done_result == m.DoneResult.REACHED:
                 self._sense_touch(q)
             idle = m.State.HOLD if self._faults else m.State.IDLE
@@ -639,8 +641,7 @@ class DynamixelBridge:
             out, self._events = self._events, []
             return out
 
-    def _abort(self) -> None:
-        q = self._pose()
+    def _abort(self, q: np.ndarray) -> None:
         self._goal_urad = m.to_urad(q).astype(np.int64)
         if self._pending is not None:
             self._finish(m.DoneResult.ABORTED, q)
@@ -651,7 +652,7 @@ class DynamixelBridge:
             q = self._pose()
             if self._faults & int(m.Fault.ESTOP) == 0:
                 self._hold_here(q)
-            self._abort()
+            self._abort(q)
 
     def estop(self) -> None:
         """Torque off on the whole bus (broadcast), checked servo by servo."""
@@ -664,7 +665,7 @@ class DynamixelBridge:
             else:
                 raise ServoFault("torque stayed on after every broadcast: use the power switch")
             self._faults |= int(m.Fault.ESTOP)
-            self._abort()
+            self._abort(self._pose())
             self.log.append({"t": time.time(), "event": "estop"})
 
     def clear_estop(self) -> None:

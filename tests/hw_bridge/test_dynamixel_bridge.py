@@ -255,3 +255,20 @@ def test_the_ease_in_from_a_pose_left_by_hand_is_capped_at_the_ease_speed(
     assert profiles == {2300}  # Profile Velocity, time-based: the span in ms
     assert 1.875 * np.max(np.abs(off)) / 2.3 <= EASE_SPEED
     assert np.allclose(emu.arm.measured(), emu.config.home, atol=2e-3)
+
+
+def test_status_and_stop_read_the_pose_once(scene: Scene, make_bus, make_dxl) -> None:
+    """Protocol 1.0 reads servo by servo (16 ms each behind a default FTDI timer): status()
+    after a move takes the pose from the move's full read, stop() reads it once."""
+    emu = make_bus("dynamixel-1")
+    bridge = make_dxl(emu)
+    counters = bridge.access.counters
+    assert bridge.move(1, scene.cell_table.hover[0], 0.2).accepted
+    time.sleep(1.5)  # the profile, and the settling, are over
+    before = counters.transactions
+    st = bridge.status()  # Moving of every servo, then the full read: 7 + 7
+    assert counters.transactions - before == 14 and st.done_target == 1
+    assert np.allclose(st.q_measured, emu.arm.measured(), atol=6e-3)
+    before = counters.transactions
+    bridge.stop()  # the pose, then the hold: one SYNC_WRITE and its read-back
+    assert counters.transactions - before == 7 + 1 + 7
