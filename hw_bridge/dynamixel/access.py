@@ -539,9 +539,6 @@ class BusAccess:
 
         self._retry(servo_id, f"write {len(data)} bytes at {addr}", attempt)
 
-    def write_int(self, servo_id: int, addr: int, length: int, value: int) -> None:
-        self.write(servo_id, addr, int(value).to_bytes(length, "little", signed=value < 0))
-
     def broadcast_write(self, addr: int, data: bytes) -> None:
         self.counters.transactions += 1
         self.counters.tx_bytes += (12 if self.protocol == 2 else 7) + len(data)

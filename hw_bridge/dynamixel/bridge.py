@@ -53,6 +53,7 @@ from hw_bridge.dynamixel.bus_file import BusFile, JointServo, limit_ticks
 from hw_bridge.dynamixel.tables import (
     FOLLOWING_ERROR,
     IN_POSITION,
+    LIMIT_SLACK_TICKS,
     RX_SPEED_UNIT,
     RX_TABLE,
     X_TABLE,
@@ -69,7 +70,6 @@ from hw_bridge.errors import (
     WrongModel,
 )
 
-LIMIT_SLACK_TICKS = 2  # the emulator's rule too (hw_bridge.emulator.bus)
 MAX_PROFILE_MS = 32737  # Profile Velocity's range in time-based mode
 POLL_S = (0.02, 0.1)  # between polls after a profile ends: 1/20 of the move, within these
 SETTLE_S = 0.5  # the protocol's settle time after the profile, before TIMEOUT
@@ -211,8 +211,9 @@ class DynamixelBridge:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _open_and_find(self) -> dict[int, int]:
-        """Open the port, ping every servo of the bus file, check the models; firmware by id."""
+    def _open_and_find(self) -> int:
+        """Open the port, ping every servo of the bus file, check the models; the first
+        servo's firmware version (DeviceInfo carries one)."""
         self.access.close()
         self.access.open()
         found = {i: self.access.ping(i) for i in self.ids}
@@ -238,8 +239,7 @@ class DynamixelBridge:
                     f"{j.label} is model number {found[j.servo_id]}, the bus file says "
                     f"{j.model.name} ({j.model.number})"
                 )
-        reg = self.table["firmware_version"]
-        return {i: self.access.read_int(i, reg.addr, 1) for i in self.ids[:1]}
+        return self._read_reg(self.ids[0], "firmware_version")
 
     def inspect(self) -> dict[str, Any]:
         """Read-only: models, errors and present pose, nothing written (replay --dry-run)."""
@@ -284,7 +284,7 @@ class DynamixelBridge:
                 self.port,
                 self.baud,
                 self.protocol,
-                (next(iter(firmware.values())), 0, 0),
+                (firmware, 0, 0),
                 0,
                 self._rng.getrandbits(32) | 1,
                 self._config.limits_hash,
@@ -583,15 +583,17 @@ class DynamixelBridge:
 
     def wait_done(self, target_id: int, timeout: float | None = None) -> MoveDone:
         with self._lock:
+            if target_id in self._done:  # finished already: no wait for a later move's end
+                return self._done.pop(target_id)
             p = self._pending
-            if target_id not in self._done and (p is None or p.target_id != target_id):
+            if p is None or p.target_id != target_id:
                 raise MoveTimeout(f"target {target_id}: no such move is running or finished")
             # nothing to learn before the profile ends, and little before the arm has had
             # the settling time recent moves needed (the first look comes just before it)
             settle = 0.8 * min(self._settled, default=0.0)
-            wait = (p.started + p.duration_ms / 1e3 + settle - time.monotonic()) if p else 0.0
-            poll = min(max((p.duration_ms / 20e3) if p else 0.0, POLL_S[0]), POLL_S[1])
-            limit = (p.duration_ms / 1e3 if p else 0.0) + SETTLE_S + 2 * DEADLINE_MARGIN_S
+            wait = p.started + p.duration_ms / 1e3 + settle - time.monotonic()
+            poll = min(max(p.duration_ms / 20e3, POLL_S[0]), POLL_S[1])
+            limit = p.duration_ms / 1e3 + SETTLE_S + 2 * DEADLINE_MARGIN_S
         deadline = time.monotonic() + (limit if timeout is None else timeout)
         if wait > 0:
             time.sleep(wait)

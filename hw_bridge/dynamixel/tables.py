@@ -37,10 +37,6 @@ class ControlTable:
         return {r.name: r for r in self.registers}
 
     @cached_property
-    def by_addr(self) -> dict[int, Register]:
-        return {r.addr: r for r in self.registers}
-
-    @cached_property
     def size(self) -> int:
         last = max(self.registers, key=lambda r: r.addr)
         return last.addr + last.size
@@ -156,6 +152,8 @@ RX_TABLE = ControlTable(
     ),
     ram_start=24,
 )
+
+LIMIT_SLACK_TICKS = 2  # a model limit may lie this far beyond a servo's range (bridge, emulator)
 
 # Protocol 2.0 status ERROR: a number in bits 0-6 and the alert flag in bit 7
 ERR2_RESULT_FAIL, ERR2_INSTRUCTION, ERR2_CRC, ERR2_DATA_RANGE = 1, 2, 3, 4

@@ -485,11 +485,6 @@ class BoardEmulator(PtyDevice):
     def boot_id(self) -> int:
         return self.firmware.boot_id
 
-    @property
-    def q_physical(self) -> np.ndarray:
-        with self.lock:
-            return self.arm.q
-
     def press_estop(self) -> None:
         self.submit(self.firmware.press_estop)
 

@@ -35,6 +35,7 @@ from hw_bridge.dynamixel.packets import PING, Instruction, Splitter
 from hw_bridge.dynamixel.tables import (
     FOLLOWING_ERROR,
     IN_POSITION,
+    LIMIT_SLACK_TICKS,
     MODELS,
     PROFILE_ONGOING,
     PROFILE_TRAPEZOID,
@@ -53,7 +54,6 @@ DEFAULT_MODELS = {
     2: ("XM430-W350",) * 4 + ("XL430-W250",) * 3,
     1: ("RX-64",) * 4 + ("RX-28",) * 3,
 }
-LIMIT_SLACK_TICKS = 2  # a model limit may lie this far beyond a servo's range (docs/hardware.md)
 OVERLOAD = 0x20  # Hardware Error Status (2.0) and status ERROR (1.0) agree on this bit
 VELOCITY_UNIT = 0.229 * 2 * math.pi / 60  # rad/s per Profile Velocity unit (velocity-based)
 

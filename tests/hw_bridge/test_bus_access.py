@@ -71,9 +71,9 @@ def test_a_refused_write_is_reported_though_a_late_copy_of_an_ok_came_first(
     reg = servo.table[SAME_SIZE[protocol][-1]]
     access = _access(emu)
     try:
-        access.write_int(servo.id, reg.addr, reg.size, 200)  # taken: an OK status
+        access.write(servo.id, reg.addr, (200).to_bytes(reg.size, "little"))  # an OK status
         with pytest.raises(BusError, match="range"):
-            access.write_int(servo.id, reg.addr, reg.size, reg.hi + 1)  # refused
+            access.write(servo.id, reg.addr, (reg.hi + 1).to_bytes(reg.size, "little"))
     finally:
         access.close()
     assert servo[reg.name] == 200

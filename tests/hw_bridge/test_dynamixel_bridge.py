@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hw_bridge import messages as m
 from hw_bridge.compare import compare_logs
 from hw_bridge.dynamixel.bridge import DynamixelBridge
 from hw_bridge.dynamixel.bus_file import BusFile, read_bus
@@ -272,3 +273,16 @@ def test_status_and_stop_read_the_pose_once(scene: Scene, make_bus, make_dxl) ->
     before = counters.transactions
     bridge.stop()  # the pose, then the hold: one SYNC_WRITE and its read-back
     assert counters.transactions - before == 7 + 1 + 7
+
+
+def test_waiting_for_a_finished_move_returns_at_once(scene: Scene, make_bus, make_dxl) -> None:
+    emu = make_bus("dynamixel")
+    bridge = make_dxl(emu)
+    hover = scene.cell_table.hover
+    assert bridge.move(1, hover[0], 0.3).accepted
+    time.sleep(1.0)
+    bridge.status()  # finishes move 1
+    assert bridge.move(2, hover[1], 2.0).accepted
+    t0 = time.monotonic()
+    assert bridge.wait_done(1).result == m.DoneResult.REACHED
+    assert time.monotonic() - t0 < 0.5  # not after move 2's profile
