@@ -39,12 +39,11 @@ from hw_bridge.bridge import (
 from hw_bridge.emulator.arm import SETTLE_TIMEOUT, ArmEvent
 from hw_bridge.errors import MoveTimeout
 from hw_bridge.framing import PROTOCOL_VERSION
-from minarm_mj.physics_arm import PhysicsArm, scene_arm_config
+from minarm_mj.physics_arm import PhysicsArm
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import DEFAULT_CONTROL_HZ
 
 SIM_FIRMWARE = (0, 0, 0)  # no firmware: DeviceInfo says so
-__all__ = ["SimBridge", "scene_arm_config"]
 
 
 class SimBridge:

@@ -543,17 +543,10 @@ class DynamixelBridge:
     def _full_read(self) -> tuple[dict[int, int], ...]:
         """Goal, Moving, Present Position and (2.0) Moving Status or (1.0) Present Load of
         every servo, in one read per servo (one SYNC_READ on Protocol 2.0)."""
-        last = "present_position" if self.protocol == 2 else "moving"
-        addr, length = self._span("goal_position", last)
-        data = self.access.group_read(self.ids, addr, length)
-        names = ("goal_position", "moving", "present_position")
-        names += ("moving_status",) if self.protocol == 2 else ("present_load",)
-        out = []
-        for name in names:
-            r = self.table[name]
-            at = r.addr - addr
-            out.append({i: _int(d[at : at + r.size], r.signed) for i, d in data.items()})
-        return tuple(out)
+        names = ["goal_position", "moving", "present_position"]
+        names += ["moving_status"] if self.protocol == 2 else ["present_load"]
+        regs = self._read_registers(names)
+        return tuple({i: regs[i][name] for i in regs} for name in names)
 
     def _finish(self, result: m.DoneResult, q: np.ndarray) -> None:
         p = self._pending

@@ -24,10 +24,8 @@ from hw_bridge.emulator.bus import PROTOCOLS, BusEmulator
 from hw_bridge.faults import BOARD, BUS, FaultPlan
 from minarm_mj.board_options import add_board_arguments, layout_from_args
 from minarm_mj.cli import UsageError
-from minarm_mj.physics_arm import PhysicsArm, model_arm_config
+from minarm_mj.physics_arm import PhysicsArm
 from minarm_mj.scene import build_scene
-
-__all__ = ["model_arm_config"]  # tests and scripts take the model's arm from here too
 
 NAME = "emulator"
 HELP = "Run the board or a Dynamixel servo bus on a pty (prints the port; stop with Ctrl-C)."

@@ -50,8 +50,9 @@ from learning.board import Board, State
 from learning.runs import AGENT, CONFIG, EPISODES, load_agent, read_episodes
 from learning.training import greedy_path
 from minarm_mj.cli import UsageError
+from minarm_mj.physics_arm import scene_arm_config
 from minarm_mj.scene import BoardLayout, Scene, build_scene
-from minarm_mj.sim_bridge import SimBridge, scene_arm_config
+from minarm_mj.sim_bridge import SimBridge
 
 NAME = "replay"
 HELP = "Replay a run's greedy sequence (or an episode) on the simulator or the board; log it."
@@ -88,13 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log",
         type=Path,
         metavar="FILE.jsonl",
-        help="replay log to write (default RUN_DIR/replay-<sim|serial>-<time>.jsonl)",
+        help="replay log to write (default RUN_DIR/replay-<sim|serial|bus>-<time>.jsonl)",
     )
     parser.add_argument(
         "--dry-run",
         action="store_true",
         help="print the plan (cells, q_cmd) and move nothing; with --bus, read the servos "
-        "first (torque stays off)",
+        "first (nothing is written to them)",
     )
     parser.add_argument(
         "--episode",
@@ -268,7 +269,7 @@ def _dry_run(task: ReplayTask, as_json: bool, servos: dict[str, object] | None =
     if servos is not None:
         q = " ".join(f"{v:+.4f}" for v in servos["q_measured"])  # type: ignore[attr-defined]
         print(
-            f"servos {servos['servos']} read, torque left off; measured q {q}; "
+            f"servos {servos['servos']} read, nothing written; measured q {q}; "
             f"the ease-in to home would take {doc['ease_in_s']:.1f} s",
             file=sys.stderr,
         )

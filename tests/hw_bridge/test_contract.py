@@ -17,7 +17,8 @@ import pytest
 
 from hw_bridge.bridge import AckStatus, ArmConfig, Bridge
 from hw_bridge.messages import DoneResult, EventKind, Fault, from_urad
-from minarm_mj.sim_bridge import SimBridge, scene_arm_config
+from minarm_mj.physics_arm import scene_arm_config
+from minarm_mj.sim_bridge import SimBridge
 from tests.hw_bridge.conftest import FIRMWARE_WATCHDOG_S, collect_events, make_config
 
 

@@ -177,7 +177,7 @@ def test_bad_bus_files_are_one_line_and_exit_2(
     assert main(["replay", str(run_dir), "--bus", str(tmp_path / "none.toml")]) == 2
 
 
-def test_dry_run_reads_the_servos_and_leaves_the_torque_off(
+def test_dry_run_reads_the_servos_and_writes_nothing(
     run_dir: Path, make_bus, tmp_path: Path, capsys
 ) -> None:
     emu = make_bus("dynamixel")

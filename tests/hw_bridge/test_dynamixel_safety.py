@@ -126,12 +126,12 @@ def test_a_port_that_vanishes_twice_in_one_request_is_link_lost(make_bus) -> Non
 def test_a_baud_the_sdk_cannot_set_is_one_line(
     run_dir: Path, make_bus, tmp_path: Path, capsys
 ) -> None:
-    emu = make_bus("dynamixel")
-    path = tmp_path / "bus.toml"
-    true_bus(emu).write(path)
-    code = main(["replay", str(run_dir), "--bus", str(path), "--baud", "12345"])
+    """Refused before the bus file is read; BusAccess names it too (the SDK's openPort
+    returns False and leaves no port, on which the first request raised AttributeError)."""
+    code = main(["replay", str(run_dir), "--bus", str(tmp_path / "b.toml"), "--baud", "12345"])
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1 and "--baud 12345" in err, err
+    emu = make_bus("dynamixel")
     with pytest.raises(BusError, match="12345 baud is not a rate"):
         BusAccess(emu.port, 12345, 2, {}).open()
     assert emu.record == []

@@ -15,7 +15,7 @@ import pytest
 from hw_bridge.messages import DoneResult
 from hw_bridge.serial_bridge import SerialBridge
 from minarm_mj.cli import main
-from minarm_mj.commands.emulator import model_arm_config
+from minarm_mj.physics_arm import model_arm_config
 from tests.hw_bridge.conftest import MOVE_TIME
 
 

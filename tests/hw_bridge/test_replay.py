@@ -30,8 +30,8 @@ from hw_bridge.replay import (
 from ik.trajectory import CELL_MOVE_PHASES as PHASES
 from learning.board import Board
 from minarm_mj.cli import main
-from minarm_mj.commands.emulator import model_arm_config
 from minarm_mj.commands.replay import connect, make_task, open_bridge
+from minarm_mj.physics_arm import model_arm_config
 from minarm_mj.scene import Scene
 from minarm_mj.simulator import Simulator
 from tests.hw_bridge.conftest import MOVE_TIME, assert_exactly_once, physics_arm, true_bus

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from hw_bridge.messages import DoneResult, EventKind
-from minarm_mj.commands.emulator import model_arm_config
+from minarm_mj.physics_arm import model_arm_config
 from minarm_mj.scene import Scene
 from minarm_mj.sim_bridge import SimBridge
 
