@@ -14,17 +14,22 @@ increasing, an old one is DUPLICATE.
 
 How a move ended is read from the servos once they stop moving: Protocol 2.0's Moving
 Status (In-Position: REACHED; Following Error: TIMEOUT; neither: STALL, held short of the
-goal); Protocol 1.0 has no such register: a servo still loaded after it stopped is held
-(STALL), one still moving past the settle time TIMEOUT. A servo bus senses no touch: touch
+goal); Protocol 1.0 has no such register: a press (a goal in the board) that stopped with
+a servo still loaded is held by the board (STALL), any move that stopped far short of its
+goal is held by something (STALL), one still moving past the settle time TIMEOUT; a free
+move that stopped near its goal is REACHED, however loaded (a real arm's servos carry its
+weight at rest). A servo bus senses no touch: touch
 events come from the measured pose by the model's touch rule (DeviceInfo.touch = "pose").
 """
 
 from __future__ import annotations
 
+import contextlib
 import random
 import threading
 import time
 from collections import OrderedDict, deque
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,12 +53,15 @@ from hw_bridge.dynamixel.bus_file import BusFile, JointServo, limit_ticks
 from hw_bridge.dynamixel.tables import (
     FOLLOWING_ERROR,
     IN_POSITION,
+    LIMIT_SLACK_TICKS,
     RX_SPEED_UNIT,
     RX_TABLE,
     X_TABLE,
 )
 from hw_bridge.errors import (
+    BridgeError,
     BusError,
+    JointOutsideLimits,
     LimitsMismatch,
     LimitsOutOfRange,
     MoveTimeout,
@@ -62,12 +70,12 @@ from hw_bridge.errors import (
     WrongModel,
 )
 
-LIMIT_SLACK_TICKS = 2  # the emulator's rule too (hw_bridge.emulator.bus)
 MAX_PROFILE_MS = 32737  # Profile Velocity's range in time-based mode
 POLL_S = (0.02, 0.1)  # between polls after a profile ends: 1/20 of the move, within these
 SETTLE_S = 0.5  # the protocol's settle time after the profile, before TIMEOUT
 DEADLINE_MARGIN_S = 0.5
-STALL_LOAD = 0.006  # Protocol 1.0: Present Load above this share of the maximum = held
+STALL_LOAD = 0.006  # Protocol 1.0: a press loaded above this share of the maximum = held
+HELD_TICKS = 8  # Protocol 1.0: a servo stopped this far off its goal is held (RX: 41 mrad)
 STOP_MS = 100  # a STOP's profile: from where the setpoint is to the present pose
 DONE_KEPT = 64  # completed moves remembered for a late wait_done
 
@@ -138,6 +146,8 @@ class DynamixelBridge:
         self._done_result = m.DoneResult.REACHED
         self._done: OrderedDict[int, MoveDone] = OrderedDict()
         self._faults = 0
+        self._present: dict[int, int] = {}  # raw ticks of the last pose read
+        self._q_fresh = False  # the pose was read during this call
         self._events: list[BridgeEvent] = []
         self._q = q.copy()
         self._touching = self._config.touching(q)
@@ -156,11 +166,41 @@ class DynamixelBridge:
         return {i: int.from_bytes(d, "little", signed=signed) for i, d in data.items()}
 
     def _pose(self) -> np.ndarray:
-        """Present positions as joint angles."""
-        last = self._read_each("present_position", self.protocol == 2)
-        q = np.array([j.angle(last[j.servo_id]) for j in self.joints])
-        self._q = q
+        """Present positions as joint angles (with Fault.SERVO latched, from statuses that
+        carry its alert too)."""
+        with self._alerts_known():
+            self._present = self._read_each("present_position", self.protocol == 2)
+        q = np.array([j.angle(self._present[j.servo_id]) for j in self.joints])
+        self._q, self._q_fresh = q, True
         return q
+
+    def _alerts_known(self) -> contextlib.AbstractContextManager[None]:
+        if self._faults & int(m.Fault.SERVO):
+            return self.access.knowing_alerts()
+        return contextlib.nullcontext()
+
+    @contextlib.contextmanager
+    def _latching(self) -> Iterator[None]:
+        """A servo that reports a hardware error latches Fault.SERVO (moves refused until
+        clear_fault): the others are held where they are, the move in hand ends ABORTED."""
+        try:
+            yield
+        except ServoFault:
+            self._faults |= int(m.Fault.SERVO)
+            self._hold_after_failure()
+            if self._pending is not None:
+                self._finish(m.DoneResult.ABORTED, self._q)
+            raise
+
+    def _hold_after_failure(self) -> None:
+        """Best effort: after a goal write that failed part-way or a servo fault, servos that
+        took a goal are moving; hold them (if the bus still answers and torque is on)."""
+        if self._faults & int(m.Fault.ESTOP):
+            return
+        with contextlib.suppress(BridgeError), self._alerts_known():
+            q = self._pose()
+            self._hold_here(q)
+            self._goal_urad = m.to_urad(q).astype(np.int64)
 
     # ---- connection ----------------------------------------------------------------------------
 
@@ -171,8 +211,9 @@ class DynamixelBridge:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _open_and_find(self) -> dict[int, int]:
-        """Open the port, ping every servo of the bus file, check the models; firmware by id."""
+    def _open_and_find(self) -> int:
+        """Open the port, ping every servo of the bus file, check the models; the first
+        servo's firmware version (DeviceInfo carries one)."""
         self.access.close()
         self.access.open()
         found = {i: self.access.ping(i) for i in self.ids}
@@ -198,8 +239,7 @@ class DynamixelBridge:
                     f"{j.label} is model number {found[j.servo_id]}, the bus file says "
                     f"{j.model.name} ({j.model.number})"
                 )
-        reg = self.table["firmware_version"]
-        return {i: self.access.read_int(i, reg.addr, 1) for i in self.ids[:1]}
+        return self._read_reg(self.ids[0], "firmware_version")
 
     def inspect(self) -> dict[str, Any]:
         """Read-only: models, errors and present pose, nothing written (replay --dry-run)."""
@@ -230,8 +270,10 @@ class DynamixelBridge:
                 self._limits = self._servo_limits()
                 self._configure()
                 q = self._pose()
+                present = self._present
                 self._reset_state(q)
-                self._hold_here(q)
+                self._present = present
+                self._hold_present(q)
                 self._set_torque(True)
             except BaseException:
                 self.access.close()
@@ -242,7 +284,7 @@ class DynamixelBridge:
                 self.port,
                 self.baud,
                 self.protocol,
-                (next(iter(firmware.values())), 0, 0),
+                (firmware, 0, 0),
                 0,
                 self._rng.getrandbits(32) | 1,
                 self._config.limits_hash,
@@ -348,6 +390,21 @@ class DynamixelBridge:
         if off:
             raise ServoFault(f"{', '.join(off)}: torque did not turn {'on' if on else 'off'}")
 
+    def _hold_present(self, q: np.ndarray) -> None:
+        """Goal = the pose just read, before torque goes on; refused for a joint beyond its
+        limits (moved there by hand): its goal would be the servo's limit, and torque on
+        would drive it there."""
+        for k, j in enumerate(self.joints):
+            lo, hi = self._limits[j.servo_id]
+            if not lo <= self._present[j.servo_id] <= hi:
+                lower, upper = float(self._config.lower[k]), float(self._config.upper[k])
+                raise JointOutsideLimits(
+                    f"{j.label} is at {q[k]:+.3f} rad, outside its limits [{lower:+.3f}, "
+                    f"{upper:+.3f}]: torque on would drive it to the limit; move it inside by "
+                    "hand and try again"
+                )
+        self._hold_here(q)
+
     def _hold_here(self, q: np.ndarray) -> None:
         """Goal = present pose (before torque goes on, or to stop)."""
         ticks = self._to_ticks(q)
@@ -406,7 +463,7 @@ class DynamixelBridge:
         self, target_id: int, q: np.ndarray, duration: float, *, clamp: bool = False
     ) -> MoveAck:
         q_urad, duration_ms = move_request(self._config, target_id, q, duration)
-        with self._lock:
+        with self._lock, self._latching():
             busy = self._pending is not None and not self._poll_done()
             refused = gate_move(target_id, self._last_target, self._faults, busy)
             if refused is None and duration_ms > MAX_PROFILE_MS:
@@ -425,7 +482,11 @@ class DynamixelBridge:
             ticks = self._to_ticks(target)
             before = self.access.counters.retries
             origin = self._ticks
-            self._write_goals(ticks, plan.duration_ms, origin)
+            try:
+                self._write_goals(ticks, plan.duration_ms, origin)
+            except BridgeError:  # some servos may have taken it: none may run untracked
+                self._hold_after_failure()
+                raise
             self._ticks = ticks
             self._pending = _Move(
                 target_id, ticks, origin, plan.q_urad, plan.duration_ms, time.monotonic()
@@ -469,28 +530,23 @@ class DynamixelBridge:
                 result = m.DoneResult.TIMEOUT
             else:
                 result = m.DoneResult.STALL
-        else:
-            held = max(v & 1023 for v in extra.values()) > STALL_LOAD * 1023
-            result = m.DoneResult.STALL if held else m.DoneResult.REACHED
+        else:  # gravity loads a real arm's servos at rest: load says "held" on a press only
+            pressed = self._config.touching(m.from_urad(p.q_urad))
+            loaded = max(v & 1023 for v in extra.values()) > STALL_LOAD * 1023
+            far = any(abs(pose[i] - t) > HELD_TICKS for i, t in p.ticks.items())
+            result = m.DoneResult.STALL if far or (pressed and loaded) else m.DoneResult.REACHED
         q = np.array([j.angle(pose[j.servo_id]) for j in self.joints])
-        self._q = q
+        self._q, self._q_fresh = q, True
         self._finish(result, q)
         return True
 
     def _full_read(self) -> tuple[dict[int, int], ...]:
         """Goal, Moving, Present Position and (2.0) Moving Status or (1.0) Present Load of
         every servo, in one read per servo (one SYNC_READ on Protocol 2.0)."""
-        last = "present_position" if self.protocol == 2 else "moving"
-        addr, length = self._span("goal_position", last)
-        data = self.access.group_read(self.ids, addr, length)
-        names = ("goal_position", "moving", "present_position")
-        names += ("moving_status",) if self.protocol == 2 else ("present_load",)
-        out = []
-        for name in names:
-            r = self.table[name]
-            at = r.addr - addr
-            out.append({i: _int(d[at : at + r.size], r.signed) for i, d in data.items()})
-        return tuple(out)
+        names = ["goal_position", "moving", "present_position"]
+        names += ["moving_status"] if self.protocol == 2 else ["present_load"]
+        regs = self._read_registers(names)
+        return tuple({i: regs[i][name] for i in regs} for name in names)
 
     def _finish(self, result: m.DoneResult, q: np.ndarray) -> None:
         p = self._pending
@@ -520,20 +576,22 @@ class DynamixelBridge:
 
     def wait_done(self, target_id: int, timeout: float | None = None) -> MoveDone:
         with self._lock:
+            if target_id in self._done:  # finished already: no wait for a later move's end
+                return self._done.pop(target_id)
             p = self._pending
-            if target_id not in self._done and (p is None or p.target_id != target_id):
+            if p is None or p.target_id != target_id:
                 raise MoveTimeout(f"target {target_id}: no such move is running or finished")
             # nothing to learn before the profile ends, and little before the arm has had
             # the settling time recent moves needed (the first look comes just before it)
             settle = 0.8 * min(self._settled, default=0.0)
-            wait = (p.started + p.duration_ms / 1e3 + settle - time.monotonic()) if p else 0.0
-            poll = min(max((p.duration_ms / 20e3) if p else 0.0, POLL_S[0]), POLL_S[1])
-            limit = (p.duration_ms / 1e3 if p else 0.0) + SETTLE_S + 2 * DEADLINE_MARGIN_S
+            wait = p.started + p.duration_ms / 1e3 + settle - time.monotonic()
+            poll = min(max(p.duration_ms / 20e3, POLL_S[0]), POLL_S[1])
+            limit = p.duration_ms / 1e3 + SETTLE_S + 2 * DEADLINE_MARGIN_S
         deadline = time.monotonic() + (limit if timeout is None else timeout)
         if wait > 0:
             time.sleep(wait)
         while True:
-            with self._lock:
+            with self._lock, self._latching():
                 done = self._done.get(target_id)
                 if done is None and self._pending is not None and self._poll_done():
                     done = self._done.get(target_id)
@@ -548,10 +606,11 @@ class DynamixelBridge:
     # ---- the rest of the Bridge ------------------------------------------------------------------
 
     def status(self) -> BridgeStatus:
-        with self._lock:
+        with self._lock, self._latching():
+            self._q_fresh = False
             if self._pending is not None:
                 self._poll_done()
-            q = self._pose()
+            q = self._q if self._q_fresh else self._pose()  # a full read has the pose
             if self._pending is None and self._done_result == m.DoneResult.REACHED:
                 self._sense_touch(q)
             idle = m.State.HOLD if self._faults else m.State.IDLE
@@ -569,7 +628,7 @@ class DynamixelBridge:
             )
 
     def measured_joints(self) -> np.ndarray:
-        with self._lock:
+        with self._lock, self._latching():
             return m.from_urad(m.to_urad(self._pose()))
 
     def events(self) -> list[BridgeEvent]:
@@ -577,19 +636,18 @@ class DynamixelBridge:
             out, self._events = self._events, []
             return out
 
-    def _abort(self) -> None:
-        q = self._pose()
+    def _abort(self, q: np.ndarray) -> None:
         self._goal_urad = m.to_urad(q).astype(np.int64)
         if self._pending is not None:
             self._finish(m.DoneResult.ABORTED, q)
 
     def stop(self) -> None:
         """Hold the present pose: every goal becomes where its joint is now."""
-        with self._lock:
+        with self._lock, self._latching():
             q = self._pose()
             if self._faults & int(m.Fault.ESTOP) == 0:
                 self._hold_here(q)
-            self._abort()
+            self._abort(q)
 
     def estop(self) -> None:
         """Torque off on the whole bus (broadcast), checked servo by servo."""
@@ -602,13 +660,13 @@ class DynamixelBridge:
             else:
                 raise ServoFault("torque stayed on after every broadcast: use the power switch")
             self._faults |= int(m.Fault.ESTOP)
-            self._abort()
+            self._abort(self._pose())
             self.log.append({"t": time.time(), "event": "estop"})
 
     def clear_estop(self) -> None:
         with self._lock:
             if self._faults & int(m.Fault.ESTOP):
-                self._hold_here(self._pose())  # torque on moves nothing
+                self._hold_present(self._pose())  # torque on moves nothing
                 self._set_torque(True)
             self._faults &= ~int(m.Fault.ESTOP)
 
@@ -621,6 +679,6 @@ class DynamixelBridge:
                         self._read_reg(j.servo_id, "hardware_error_status")
                     except ServoFault:
                         self.access.reboot(j.servo_id)
-            self._hold_here(self._pose())
+            self._hold_present(self._pose())
             self._set_torque(True)
             self._faults &= ~int(m.Fault.WATCHDOG | m.Fault.SERVO)

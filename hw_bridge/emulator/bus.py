@@ -31,10 +31,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hw_bridge import messages as m
-from hw_bridge.dynamixel.packets import Splitter
+from hw_bridge.dynamixel.packets import PING, Instruction, Splitter
 from hw_bridge.dynamixel.tables import (
     FOLLOWING_ERROR,
     IN_POSITION,
+    LIMIT_SLACK_TICKS,
     MODELS,
     PROFILE_ONGOING,
     PROFILE_TRAPEZOID,
@@ -53,7 +54,6 @@ DEFAULT_MODELS = {
     2: ("XM430-W350",) * 4 + ("XL430-W250",) * 3,
     1: ("RX-64",) * 4 + ("RX-28",) * 3,
 }
-LIMIT_SLACK_TICKS = 2  # a model limit may lie this far beyond a servo's range (docs/hardware.md)
 OVERLOAD = 0x20  # Hardware Error Status (2.0) and status ERROR (1.0) agree on this bit
 VELOCITY_UNIT = 0.229 * 2 * math.pi / 60  # rad/s per Profile Velocity unit (velocity-based)
 
@@ -175,6 +175,9 @@ class ServoBus:
         self.muted = 0  # the last servo a mute fault silenced, and the last overloaded one
         self.overloaded = 0
         self.rewrites = 0  # goal writes that repeated the register's value (moved nothing)
+        # a load each servo carries besides its effort (share of the maximum, signed): the
+        # weight of a real arm's links, which the model's gravity compensation takes away
+        self.weight = np.zeros(self.config.n)
         self._host: PtyDevice | None = None
         self._splitter = Splitter(self.protocol)
         self._t0 = time.monotonic()
@@ -220,9 +223,24 @@ class ServoBus:
         self._splitter = Splitter(self.protocol)
 
     def split(self, data: bytes, now: float) -> list[bytes]:
-        for servo in self.servos:  # a muted servo counts the bus's packets, not its own
-            servo.mute = max(0.0, servo.mute - 1)
         return self._splitter.feed(data, now)
+
+    read_instructions: ClassVar[frozenset[int]] = frozenset()  # answered at level 1
+
+    def serve(
+        self, ins: Instruction, kinds: dict[str, float | None], now: float
+    ) -> list[tuple[bytes, float]]:
+        """One request: the bus's faults, the registers as the arm is now, the replies."""
+        for servo in self.servos:  # a muted servo counts the bus's requests, not its own
+            servo.mute = max(0.0, servo.mute - 1)
+        self.faults_for(kinds)
+        self.arm.catch_up(now)
+        self.snapshot()  # registers report the arm as it is now
+        replies = self._dispatch(ins, now, self.host.counters.rx_packets)
+        return self.answering(replies, ins.inst in self.read_instructions, ins.inst == PING)
+
+    def _dispatch(self, ins: Instruction, now: float, packet: int) -> list[tuple[Servo, bytes]]:
+        raise NotImplementedError
 
     def tick(self, now: float) -> None:
         host = self.host
@@ -278,7 +296,7 @@ class ServoBus:
         j = servo.joint
         profiling, in_position = bool(profiling_all[j]), bool(in_position_all[j])
         timed_out = timeout and not in_position
-        effort = float(effort_all[j]) * servo.direction
+        effort = float(np.clip(effort_all[j] + self.weight[j], -1.0, 1.0)) * servo.direction
         servo["present_position"] = self._present(servo, q)
         if self.protocol == 2:
             servo["moving"] = int(busy)
@@ -473,6 +491,17 @@ class BusEmulator(PtyDevice):
 
     def place_by_hand(self, q: np.ndarray) -> None:
         self.submit(lambda: self.bus.place_by_hand(q))
+
+    def jog_by_hand(self, joint: int, delta: float) -> None:
+        """Someone turns one joint by hand from where it is now (read and placed on the
+        loop, so no step of the arm comes in between)."""
+
+        def jog() -> None:
+            q = self.arm.measured()
+            q[joint] += delta
+            self.bus.place_by_hand(q)
+
+        self.submit(jog)
 
     def overload(self, joint: int) -> None:
         self.submit(lambda: self.bus.overload(joint))

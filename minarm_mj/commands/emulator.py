@@ -24,10 +24,8 @@ from hw_bridge.emulator.bus import PROTOCOLS, BusEmulator
 from hw_bridge.faults import BOARD, BUS, FaultPlan
 from minarm_mj.board_options import add_board_arguments, layout_from_args
 from minarm_mj.cli import UsageError
-from minarm_mj.physics_arm import PhysicsArm, model_arm_config
+from minarm_mj.physics_arm import PhysicsArm
 from minarm_mj.scene import build_scene
-
-__all__ = ["model_arm_config"]  # tests and scripts take the model's arm from here too
 
 NAME = "emulator"
 HELP = "Run the board or a Dynamixel servo bus on a pty (prints the port; stop with Ctrl-C)."
@@ -84,9 +82,8 @@ def _hands(emu: BusEmulator) -> None:
             if words == ["home"]:
                 emu.place_by_hand(emu.config.home)
             elif len(words) in (2, 3) and words[0] == "jog" and words[1] in names:
-                q = emu.arm.measured()
-                q[names.index(words[1])] += math.radians(float(words[2]) if words[2:] else 10.0)
-                emu.place_by_hand(q)
+                degrees = float(words[2]) if words[2:] else 10.0
+                emu.jog_by_hand(names.index(words[1]), math.radians(degrees))
             elif words:
                 print(f"hands: 'home' or 'jog JOINT [DEG]' ({', '.join(names)})", file=sys.stderr)
                 continue

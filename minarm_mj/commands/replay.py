@@ -32,7 +32,7 @@ import numpy as np
 from hw_bridge import messages as m
 from hw_bridge.bridge import MAX_DURATION_MS, Bridge, DeviceInfo
 from hw_bridge.dynamixel.bridge import MAX_PROFILE_MS, DynamixelBridge
-from hw_bridge.dynamixel.bus_file import BusFile, read_bus
+from hw_bridge.dynamixel.bus_file import SDK_BAUDS, BusFile, read_bus
 from hw_bridge.errors import BridgeError, BusError, IncompatibleFirmware
 from hw_bridge.replay import (
     CellGrid,
@@ -50,8 +50,9 @@ from learning.board import Board, State
 from learning.runs import AGENT, CONFIG, EPISODES, load_agent, read_episodes
 from learning.training import greedy_path
 from minarm_mj.cli import UsageError
+from minarm_mj.physics_arm import scene_arm_config
 from minarm_mj.scene import BoardLayout, Scene, build_scene
-from minarm_mj.sim_bridge import SimBridge, scene_arm_config
+from minarm_mj.sim_bridge import SimBridge
 
 NAME = "replay"
 HELP = "Replay a run's greedy sequence (or an episode) on the simulator or the board; log it."
@@ -88,13 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log",
         type=Path,
         metavar="FILE.jsonl",
-        help="replay log to write (default RUN_DIR/replay-<sim|serial>-<time>.jsonl)",
+        help="replay log to write (default RUN_DIR/replay-<sim|serial|bus>-<time>.jsonl)",
     )
     parser.add_argument(
         "--dry-run",
         action="store_true",
         help="print the plan (cells, q_cmd) and move nothing; with --bus, read the servos "
-        "first (torque stays off)",
+        "first (nothing is written to them)",
     )
     parser.add_argument(
         "--episode",
@@ -268,7 +269,7 @@ def _dry_run(task: ReplayTask, as_json: bool, servos: dict[str, object] | None =
     if servos is not None:
         q = " ".join(f"{v:+.4f}" for v in servos["q_measured"])  # type: ignore[attr-defined]
         print(
-            f"servos {servos['servos']} read, torque left off; measured q {q}; "
+            f"servos {servos['servos']} read, nothing written; measured q {q}; "
             f"the ease-in to home would take {doc['ease_in_s']:.1f} s",
             file=sys.stderr,
         )
@@ -298,6 +299,8 @@ def _check_options(args: argparse.Namespace) -> BusFile | None:
         )
     if args.baud is not None and args.baud <= 0:
         raise UsageError("--baud must be positive")
+    if args.baud is not None and args.bus and args.baud not in SDK_BAUDS:
+        raise UsageError(f"--baud {args.baud} is not a rate the Dynamixel SDK can set")
     if not args.dry_run and not args.port and not args.bus:
         raise UsageError("--port is required (sim, or a serial port), unless --dry-run")
     if args.bus is None:

@@ -20,10 +20,19 @@ from minarm_mj.physics_arm import model_arm_config
 class Hands:
     """The person at the emulated arm: home pose, then a jog of the joint asked for."""
 
-    def __init__(self, emu: BusEmulator, jog: float = 0.15, also: str | None = None) -> None:
-        self.emu, self.jog_by, self.also = emu, jog, also
+    def __init__(
+        self, emu: BusEmulator, jog: float = 0.15, also: str | None = None, only: str | None = None
+    ) -> None:
+        """`also`: that joint's neighbour moves with it; `only`: this joint is jogged
+        whichever is asked for."""
+        self.emu, self.jog_by, self.also, self.only = emu, jog, also, only
         self.names = emu.config.joint_names
         self.drift = np.zeros(len(self.names))
+
+    released = False
+
+    def release(self) -> None:
+        self.released = True
 
     def hold_home(self) -> None:
         self.emu.place_by_hand(self.emu.config.home + self.drift)
@@ -31,7 +40,7 @@ class Hands:
 
     def jog(self, joint: str) -> None:
         q = self.emu.arm.measured()
-        q[self.names.index(joint)] += self.jog_by
+        q[self.names.index(self.only or joint)] += self.jog_by
         if joint == self.also:
             q[(self.names.index(joint) + 1) % len(q)] += self.jog_by
         self.emu.place_by_hand(q)
@@ -48,11 +57,19 @@ def test_calibration_recovers_every_drawn_offset_and_direction(
 ) -> None:
     emu = make_bus(protocol, seed=seed)
     emu.bus.servos[0]["return_delay_time"] = 250  # as shipped; calibration sets 0
+    for servo in emu.servos:  # a powered arm holds itself up
+        servo["torque_enable"] = 1
     hands = Hands(emu)
-    prompts = iter(["home", *emu.config.joint_names, "home"])
+    prompts = iter(["support", "home", *emu.config.joint_names, "home"])
 
-    def person(prompt: str) -> str:
+    def person(prompt: str = "") -> str:
         step = next(prompts)
+        assert prompt == ""  # input() would print it on stdout, where the file's path goes
+        prompt = capsys.readouterr().err
+        if step == "support":  # the person takes the arm's weight before anything lets go
+            assert "support it" in prompt and all(s.torque for s in emu.servos)
+            hands.release()
+            return ""
         hands.hold_home() if step == "home" else hands.jog(step)
         assert (step in prompt) or ("home pose" in prompt)
         return ""
@@ -62,6 +79,7 @@ def test_calibration_recovers_every_drawn_offset_and_direction(
     number = "2" if protocol == "dynamixel" else "1"
     code = main(["calibrate", "--port", emu.port, "--out", str(out), "--protocol", number])
     assert code == 0, capsys.readouterr().err
+    assert capsys.readouterr().out.strip() == str(out) and hands.released
     bus = read_bus(out)
     assert [(j.servo_id, j.model.name, j.direction, j.offset) for j in bus.joints] == _truth(emu)
     assert [j.name for j in bus.joints] == list(emu.config.joint_names)
@@ -104,12 +122,24 @@ def test_a_home_pose_not_kept_is_caught_by_the_read_back(make_bus) -> None:
         access.close()
 
 
-def test_a_tiny_jog_is_not_taken_for_a_direction(make_bus) -> None:
+@pytest.mark.parametrize(
+    ("hands", "message"),
+    [
+        ({"jog": 0.01}, r"servo \d+ moved 0.01 rad \(a jog is 0.03..1.0 rad"),  # 6.5 ticks
+        ({"jog": 1.2}, r"servo \d+ moved 1.20 rad \(a jog is 0.03..1.0 rad"),
+        ({"only": "shoulder_yaw"}, r"jogging shoulder_pitch: servo 1 already assigned"),
+    ],
+)
+def test_a_jog_that_is_no_jog_of_a_new_joint_is_refused(
+    hands: dict[str, object], message: str, make_bus
+) -> None:
+    """Too small a jog (above the still hands' 3 ticks, under 0.03 rad), a swing, and the
+    servo of a joint already done moved again."""
     emu = make_bus("dynamixel", seed=3)
     access = _access(emu)
     try:
-        with pytest.raises(CalibrationError, match="exactly one servo should move"):
-            calibrate(access, model_arm_config(), Hands(emu, jog=0.004))
+        with pytest.raises(CalibrationError, match=message):
+            calibrate(access, model_arm_config(), Hands(emu, **hands))  # type: ignore[arg-type]
     finally:
         access.close()
 

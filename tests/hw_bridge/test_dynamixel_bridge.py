@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hw_bridge import messages as m
 from hw_bridge.compare import compare_logs
 from hw_bridge.dynamixel.bridge import DynamixelBridge
 from hw_bridge.dynamixel.bus_file import BusFile, read_bus
@@ -108,6 +109,7 @@ def _broken(bus: BusFile, **change: object) -> BusFile:
         ("hardware", "hardware error (overload)"),
         ("limits", "outside the XM430-W350's 0..4095"),
         ("protocol", "no servo answered"),
+        ("outside", "servo 2 (shoulder_pitch) is at +1.950 rad, outside its limits"),
     ],
 )
 def test_a_bus_that_is_not_the_bus_file_is_refused_before_anything_moves(
@@ -123,6 +125,8 @@ def test_a_bus_that_is_not_the_bus_file_is_refused_before_anything_moves(
         emu.overload(4)
     elif case == "limits":
         bus = _broken(bus, offset=bus.joints[2].offset + 1500)
+    elif case == "outside":  # moved there by hand: torque on would drive it to the limit
+        emu.place_by_hand(emu.config.home + np.eye(7)[1] * (1.95 - emu.config.home[1]))
     else:
         rx = BusEmulator(emu.arm, "dynamixel-1", seed=1)  # a mounting to borrow
         bus = dataclasses.replace(true_bus(rx, emu.port), protocol=1)
@@ -173,7 +177,7 @@ def test_bad_bus_files_are_one_line_and_exit_2(
     assert main(["replay", str(run_dir), "--bus", str(tmp_path / "none.toml")]) == 2
 
 
-def test_dry_run_reads_the_servos_and_leaves_the_torque_off(
+def test_dry_run_reads_the_servos_and_writes_nothing(
     run_dir: Path, make_bus, tmp_path: Path, capsys
 ) -> None:
     emu = make_bus("dynamixel")
@@ -209,3 +213,76 @@ def test_estop_cuts_torque_on_the_whole_bus_and_stop_holds(
     assert all(s.torque for s in emu.servos)
     assert bridge.move(4, table.hover[1], 0.6).accepted
     assert bridge.wait_done(4).result.name == "REACHED"
+
+
+def test_protocol_1_tells_a_press_held_by_the_board_from_an_arm_carrying_its_weight(
+    scene: Scene, short_task, make_bus, tmp_path: Path
+) -> None:
+    """A real RX arm's servos carry the links' weight at rest (the emulator's model is
+    gravity-compensated): a fifth of the maximum load on every servo must not make a free
+    move a STALL; the presses still are, as in the simulator."""
+    emu = make_bus("dynamixel-1")
+    emu.submit(lambda: emu.bus.weight.__setitem__(slice(None), 0.2))
+    replay_to(emu.port, scene, short_task, tmp_path / "bus.jsonl", true_bus(emu))
+    replay_to("sim", scene, short_task, tmp_path / "sim.jsonl")
+    a, b = read_log(tmp_path / "bus.jsonl"), read_log(tmp_path / "sim.jsonl")
+    done = [s["done"] for s in a.steps]
+    assert done == [s["done"] for s in b.steps] and {"reached", "stall"} <= set(done)
+    result = compare_logs(a, b)
+    assert result.equal, result.differences
+
+
+def test_the_ease_in_from_a_pose_left_by_hand_is_capped_at_the_ease_speed(
+    scene: Scene, short_task, make_bus, tmp_path: Path
+) -> None:
+    """0.3 rad off home on one joint: the ease-in takes 1.875 * 0.3 / 0.25 = 2.25 s, rounded
+    up to 2.3 s, and the servos are given exactly that profile (peak 0.245 rad/s)."""
+    from hw_bridge.replay import EASE_SPEED, ReplayLog, replay
+
+    emu = make_bus("dynamixel")
+    off = np.array([0.3, -0.1, 0.05, 0.0, 0.2, 0.0, -0.1])
+    emu.place_by_hand(emu.config.home + off)
+    task = dataclasses.replace(short_task, moves=short_task.moves[:1])  # the ease-in alone
+    bridge = DynamixelBridge(true_bus(emu), scene_arm_config(scene))
+    try:
+        info = bridge.connect()
+        with ReplayLog(tmp_path / "ease.jsonl") as log:
+            replay(bridge, info, task, log)
+    finally:
+        bridge.close()
+    (step,) = read_log(tmp_path / "ease.jsonl").steps
+    assert step["phase"] == "ease_in" and step["duration_cmd"] == 2.3 and step["done"] == "reached"
+    profiles = {c.profile for c in emu.record if c.torque}
+    assert profiles == {2300}  # Profile Velocity, time-based: the span in ms
+    assert 1.875 * np.max(np.abs(off)) / 2.3 <= EASE_SPEED
+    assert np.allclose(emu.arm.measured(), emu.config.home, atol=2e-3)
+
+
+def test_status_and_stop_read_the_pose_once(scene: Scene, make_bus, make_dxl) -> None:
+    """Protocol 1.0 reads servo by servo (16 ms each behind a default FTDI timer): status()
+    after a move takes the pose from the move's full read, stop() reads it once."""
+    emu = make_bus("dynamixel-1")
+    bridge = make_dxl(emu)
+    counters = bridge.access.counters
+    assert bridge.move(1, scene.cell_table.hover[0], 0.2).accepted
+    time.sleep(1.5)  # the profile, and the settling, are over
+    before = counters.transactions
+    st = bridge.status()  # Moving of every servo, then the full read: 7 + 7
+    assert counters.transactions - before == 14 and st.done_target == 1
+    assert np.allclose(st.q_measured, emu.arm.measured(), atol=6e-3)
+    before = counters.transactions
+    bridge.stop()  # the pose, then the hold: one SYNC_WRITE and its read-back
+    assert counters.transactions - before == 7 + 1 + 7
+
+
+def test_waiting_for_a_finished_move_returns_at_once(scene: Scene, make_bus, make_dxl) -> None:
+    emu = make_bus("dynamixel")
+    bridge = make_dxl(emu)
+    hover = scene.cell_table.hover
+    assert bridge.move(1, hover[0], 0.3).accepted
+    time.sleep(1.0)
+    bridge.status()  # finishes move 1
+    assert bridge.move(2, hover[1], 2.0).accepted
+    t0 = time.monotonic()
+    assert bridge.wait_done(1).result == m.DoneResult.REACHED
+    assert time.monotonic() - t0 < 0.5  # not after move 2's profile
