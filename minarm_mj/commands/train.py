@@ -327,6 +327,13 @@ def _open(args: argparse.Namespace) -> RunFolder:
     if given:
         raise UsageError(f"--resume takes the run's own settings; drop {', '.join(given)}")
     run = RunFolder.resume(args.resume, changes)
+    done = run.resumed.loop.real_actions
+    if args.actions is not None and args.actions < done:
+        run.close()
+        raise UsageError(
+            f"--actions {args.actions}: {run.folder} has done {done} real actions already; "
+            f"give at least {done}"
+        )
     for key, value in _cadence(run.config["backend"]).items():  # runs from before the field
         run.config.setdefault(key, value)
     if run.fallback is not None:

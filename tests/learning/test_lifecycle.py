@@ -14,7 +14,7 @@ import pytest
 from learning.runs import RunFolderError, load_checkpoint, read_episodes
 from learning.training import EpisodeRecord
 from minarm_mj.cli import main
-from tests.learning.cli_helpers import cli
+from tests.learning.cli_helpers import cli, one_line_error
 
 LOGIC = ["--backend", "logic", "--agent", "sarsa", "--no-plots", "--json"]
 
@@ -73,6 +73,19 @@ def test_resume_cuts_the_records_back_and_clears_temporaries(tmp_path: Path, cap
     assert json.loads((cut / "config.json").read_text())["actions"] == 3000
     code, out, err = train(capsys, "--resume", str(cut), "--json")
     assert code == 0 and json.loads(out)["real_actions"] == 3000, err
+
+
+def test_resume_refuses_fewer_actions_than_done(tmp_path: Path, capsys) -> None:
+    """--actions below the real actions already done would "finish" at once and record a
+    length the run has passed: refused once the checkpoint says how far it got."""
+    run = tmp_path / "run"
+    assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    code, _, err = train(capsys, "--resume", str(run), "--actions", "999")
+    one_line_error(code, err, "--actions 999", "1000 real actions")
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # lock released too
+    code, out, err = train(capsys, "--resume", str(run), "--actions", "1000", "--json")
+    assert code == 0 and json.loads(out)["real_actions"] == 1000, err
 
 
 def test_truncate_record_keeps_whole_rows_only(tmp_path: Path) -> None:
@@ -314,12 +327,16 @@ def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys)
     from learning.runs import SYNCED_CHECKPOINT
     from learning.training import EPISODE_FIELDS
 
-    args = [*LOGIC, "--checkpoint-seconds", "0", "--seed", "2"]
-    assert train(capsys, *args, "--actions", "20000", "--out", str(tmp_path / "full"))[0] == 0
     killed = tmp_path / "killed"
     _kill_after_a_checkpoint(killed, tmp_path)
     synced = load_checkpoint(killed, SYNCED_CHECKPOINT)[0]
-    assert load_checkpoint(killed)[0].loop.real_actions > synced.loop.real_actions
+    done = load_checkpoint(killed)[0].loop.real_actions
+    assert done > synced.loop.real_actions
+    # Where the kill landed depends on the machine's load: the reference run, uninterrupted,
+    # goes as far as every resume must (past the newest checkpoint, whichever is taken).
+    until = str(done + 2000)
+    args = [*LOGIC, "--checkpoint-seconds", "0", "--seed", "2"]
+    assert train(capsys, *args, "--actions", until, "--out", str(tmp_path / "full"))[0] == 0
     damaged, cut, older = tmp_path / "damaged", tmp_path / "cut", tmp_path / "older"
     for run in (damaged, cut, older):
         shutil.copytree(killed, run)
@@ -332,10 +349,10 @@ def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys)
     (older / "newer").rename(older / SYNCED_CHECKPOINT)
     cases = ((damaged, "not a valid NPZ"), (cut, "the checkpoint counted"), (older, "older than"))
     for run, why in cases:
-        code, out, err = train(capsys, "--resume", str(run), "--actions", "20000", "--json")
+        code, out, err = train(capsys, "--resume", str(run), "--actions", until, "--json")
         assert code == 0, err
         assert why in err and "resuming from the last synced checkpoint" in err
-        assert json.loads(out)["real_actions"] == 20000
+        assert json.loads(out)["real_actions"] == int(until)
         full = (tmp_path / "full" / "episodes.csv").read_bytes()
         assert (run / "episodes.csv").read_bytes() == full
         assert not (run / SYNCED_CHECKPOINT).exists()  # a finished run has no use for it
