@@ -397,11 +397,15 @@ class RunFolder:
 
     def begin(self) -> None:
         """Start writing: clear what a killed writer left, open the episode record (cut
-        back to the checkpoint on a resume, and the learning curve rebuilt from it)."""
+        back to the checkpoint on a resume, and the learning curve rebuilt from it). A
+        resumed run's summary and agent.npz go first: they describe a moment the run is
+        leaving, and would outlive a kill before the new ones are written."""
         clear_temporaries(self.folder)
         if self.resumed is None:
             self.episodes = RecordLog(record_path(self.folder, "episodes"), EPISODE_FIELDS)
             return
+        for name in (SUMMARY, AGENT):
+            (self.folder / name).unlink(missing_ok=True)
         kept = self.resumed.rows.get("episodes", -1)
         if kept != self.resumed.loop.episodes:
             raise RunFolderError(
@@ -531,9 +535,17 @@ def run_state(folder: Path) -> str:
         return "running"
     try:
         summary = read_json(folder / SUMMARY) if (folder / SUMMARY).is_file() else None
+        actions = read_json(folder / CONFIG).get("actions") if summary is not None else None
     except RunFolderError:
-        summary = None
-    if summary is not None and not summary.get("interrupted"):
+        summary = actions = None
+    done = None if summary is None else summary.get("real_actions")
+    if (
+        summary is not None
+        and not summary.get("interrupted")
+        and isinstance(done, int)
+        and isinstance(actions, int)
+        and done >= actions
+    ):
         return "finished"
     return "unfinished"
 

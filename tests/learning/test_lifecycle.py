@@ -133,13 +133,14 @@ def _spawn(args: list[str], cwd: Path) -> subprocess.Popen[str]:
     )
 
 
-def _wait_for_checkpoint(run: Path, proc: subprocess.Popen[str]) -> None:
+def _wait_for_checkpoint(run: Path, proc: subprocess.Popen[str], beyond: int = 0) -> None:
+    """Until `proc` has checkpointed more than `beyond` real actions."""
     deadline = time.monotonic() + 60
     while True:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint appeared"
         try:
-            if load_checkpoint(run)[0].loop.real_actions > 0:
+            if load_checkpoint(run)[0].loop.real_actions > beyond:
                 return
         except RunFolderError:
             pass
@@ -165,6 +166,37 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path: Path, capsys) ->
     assert config["seed"] == summary["seed"] == 0 and json.loads(out)["interrupted"]
     assert not (run / ".lock").exists()  # released on the way out
     assert main(["train", "--resume", str(run), "--actions", str(summary["real_actions"])]) == 0
+
+
+def test_a_killed_resume_of_a_finished_run_is_not_finished(tmp_path: Path, capsys) -> None:
+    """Resumed for more actions and killed, a finished run keeps no summary or agent.npz of
+    its old length, and a sweep sees it unfinished."""
+    from learning.lifecycle import run_state
+
+    run = tmp_path / "run"
+    assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
+    assert run_state(run) == "finished"
+    args = ["--resume", str(run), "--actions", "1000000000", "--checkpoint-seconds", "0"]
+    proc = _spawn(args, tmp_path)
+    try:
+        _wait_for_checkpoint(run, proc, beyond=1000)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+    assert not (run / "summary.json").exists() and not (run / "agent.npz").exists()
+    assert run_state(run) == "unfinished"
+
+
+def test_a_summary_short_of_the_config_actions_is_unfinished(tmp_path: Path, capsys) -> None:
+    from learning.lifecycle import run_state
+
+    run = tmp_path / "run"
+    assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "actions": 1001}))
+    assert run_state(run) == "unfinished"
+    (run / "config.json").write_text(json.dumps(config))
+    assert run_state(run) == "finished"
 
 
 def test_lock_is_exclusive_and_released(tmp_path: Path) -> None:
