@@ -26,7 +26,7 @@
     [[board]]                          # random starts: protocol (b)
     rows = 4
     cols = 2
-    random_starts = true               # optional start = [3, 0] also tracks protocol (a)
+    random_starts = true               # (no start: rows and cols colour no cell to track)
 
 The grid is agents (with their hyper-parameter grids) x boards x back ends x actions; each
 cell runs once per seed, at most MAX_RUNS runs in all (counted before any is enumerated),
@@ -420,6 +420,11 @@ def _board(table: dict[str, Any], where: str) -> dict[str, Any]:
             f"{_where(where, 'random_starts')}: rows and cols need black = N or "
             "random_starts = true"
         )
+    if "start" in out:  # train's --start with --random-starts needs a --board spec
+        raise SweepConfigError(
+            f"{_where(where, 'start')}: random starts on rows and cols have no configuration "
+            "for a start to track; drop start"
+        )
     return {**out, "random_starts": True}
 
 
@@ -452,8 +457,6 @@ def train_argv(cell: Cell, seed: int) -> list[str]:
         argv += ["--board", spec, "--start", "{},{}".format(*start)]
     else:
         argv += ["--random-starts", "--rows", str(b["rows"]), "--cols", str(b["cols"])]
-        if "start" in b:
-            argv += ["--start", "{},{}".format(*b["start"])]
     for key, value in sorted(cell.params.items()):
         argv += ["--param", f"{key}={json.dumps(value)}"]
     if cell.cost == "arm-time":

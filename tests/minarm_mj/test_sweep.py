@@ -186,6 +186,12 @@ def test_broken_cells_are_recorded(tmp_path: Path, capsys: pytest.CaptureFixture
         ('train_args = ["--seed=3"]\n[[agent]]\nname = "sarsa"\n' + BOARD, "--seed is set by"),
         ('train_args = ["--backe", "mujoco"]\n[[agent]]\nname = "sarsa"\n' + BOARD, "--backend"),
         ('seeds = 1\n[[board]]\nspec="BW"\nstart=[0,0]\n', "agent: missing"),
+        # train refuses --start with --random-starts but no --board: every run would fail
+        (
+            '[[agent]]\nname = "sarsa"\n'
+            "[[board]]\nrows = 4\ncols = 2\nrandom_starts = true\nstart = [3, 0]\n",
+            "board[0].start: random starts on rows and cols",
+        ),
     ],
 )
 def test_config_errors_exit_2_in_one_line(
