@@ -7,8 +7,9 @@ writes it last) not marked interrupted, failed when it holds error.json (and tra
 unfinished otherwise (a killed sweep); resume skips the finished ones and runs the rest
 afresh, clearing a folder only under its lock. The sweep folder itself is locked for the
 sweep's life, so two sweeps never share one. On a Ray cluster a worker may sit on another
-machine: it trains into its own temporary folder and ships the files back, and the driver
-writes them, so no shared file system is needed. Without `--address` the sweep starts a
+machine: the driver hands it the files the run reads (a cost table), it trains into its
+own temporary folder and ships the run's files back, and the driver writes them, so no
+shared file system is needed. Without `--address` the sweep starts a
 private local Ray instance, whatever cluster a past `ray start` or RAY_ADDRESS names.
 
 Failures never stop the sweep: a run whose train fails, or whose worker process dies (tried
@@ -45,6 +46,7 @@ TMP_PREFIX = ".tmp-"
 POOL_ATTEMPTS = 2  # a run whose worker process died is tried once more
 STOPPING = threading.Event()  # set in a worker by Ctrl-C
 STOPPED = {128 + signal.SIGINT: "SIGINT", 128 + signal.SIGTERM: "SIGTERM"}  # train's exit codes
+TABLE_OPTION = "--cost-table"
 
 
 @dataclass(frozen=True)
@@ -69,8 +71,11 @@ class SweepResult:
 # --- the worker side ---------------------------------------------------------------------
 
 
-def _train(job: RunJob, folder: Path) -> tuple[bool, str | None]:
-    """`minarm train ... --out folder` in this process; its output goes to train.log.
+def _train(
+    job: RunJob, folder: Path, argv: tuple[str, ...] | None = None
+) -> tuple[bool, str | None]:
+    """`minarm train ... --out folder` in this process (`argv`: the job's, its input files
+    renamed); its output goes to train.log.
 
     Only a run that exits 0 counts as finished: one stopped by a signal (train writes its
     summary and exits 130 / 143) loses its summary.json, so a resumed sweep runs it again.
@@ -81,7 +86,7 @@ def _train(job: RunJob, folder: Path) -> tuple[bool, str | None]:
     error = None
     with redirect_stdout(log), redirect_stderr(log):
         try:
-            rc = cli.main(["train", *job.argv, "--out", str(folder)])
+            rc = cli.main(["train", *(job.argv if argv is None else argv), "--out", str(folder)])
         except SystemExit as exc:  # argparse rejected an argument
             rc = exc.code if isinstance(exc.code, int) else 2
         except Exception as exc:
@@ -129,27 +134,59 @@ def execute(job: RunJob) -> RunOutcome:
     return RunOutcome(job.run_dir, ok, error, time.perf_counter() - t0)
 
 
-def execute_shipped(job: RunJob) -> RunOutcome:
-    """A worker on another machine: train in a private folder and return its files."""
+def input_files(argv: Iterable[str]) -> list[str]:
+    """The files a run reads from where the sweep runs (its cost table), which a worker on
+    another machine is handed by the driver."""
+    argv = list(argv)
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == TABLE_OPTION]
+
+
+def execute_shipped(job: RunJob, inputs: dict[str, bytes] | None = None) -> RunOutcome:
+    """A worker on another machine: train in a private folder, on `inputs` (the driver's
+    `input_files`, by name) written to private files, and return the run's files (not the
+    hidden ones: a lock, a spare, what a killed writer left)."""
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="minarm-run-") as tmp:
-        ok, error = _train(job, Path(tmp))
-        files = {p.name: p.read_bytes() for p in Path(tmp).iterdir() if p.is_file()}
+        run, given = Path(tmp) / "run", Path(tmp) / "inputs"
+        given.mkdir()
+        local = {}
+        for i, (name, data) in enumerate((inputs or {}).items()):
+            local[name] = str(given / f"{i}-{Path(name).name}")
+            Path(local[name]).write_bytes(data)
+        ok, error = _train(job, run, tuple(local.get(a, a) for a in job.argv))
+        files = {p.name: p.read_bytes() for p in run.iterdir() if _shipped(p)}
     return RunOutcome(job.run_dir, ok, error, time.perf_counter() - t0, files)
 
 
+def _shipped(path: Path) -> bool:
+    return path.is_file() and not path.name.startswith(".")
+
+
 def _write_shipped(outcome: RunOutcome) -> None:
-    """Files from a remote worker: written to a temporary folder, then moved into place."""
+    """Files from a remote worker: written to a temporary folder that then takes the run
+    folder's place; an old folder is moved aside first and removed last, so the folder is
+    always the old one, the new one or (a kill between the two renames) missing, never a
+    half-removed one; a failed rename puts the old one back (a kill leaves TMP_PREFIX
+    folders, which `_clear_stale` removes)."""
     final = Path(outcome.run_dir)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f"{TMP_PREFIX}{final.name}-"))
     for name, data in (outcome.files or {}).items():
         if "/" in name or name.startswith("."):
+            shutil.rmtree(tmp)
             raise ValueError(f"a worker shipped a file with a bad name: {name!r}")
         write_atomic(tmp / name, data)
+    aside = tmp.with_name(f"{tmp.name}-old")
     if final.exists():
-        shutil.rmtree(final)
-    tmp.replace(final)
+        final.rename(aside)
+    try:
+        tmp.rename(final)
+    except OSError:
+        if aside.exists():
+            aside.rename(final)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 # --- the driver side ---------------------------------------------------------------------
@@ -249,7 +286,14 @@ def run_ray(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[R
     try:
         worker = execute_shipped if address else execute
         task = ray.remote(num_cpus=1, max_retries=POOL_ATTEMPTS - 1)(worker)
-        refs = {task.remote(job): job for job in jobs}
+        refs = {}
+        for job in jobs:
+            try:
+                given = [_read_input(name) for name in input_files(job.argv)] if address else []
+            except OSError as exc:
+                yield _failed_outcome(job, f"cannot read a file the run needs: {exc}")
+                continue
+            refs[task.remote(job, dict(given)) if address else task.remote(job)] = job
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1)
             for ref in done:
@@ -260,12 +304,25 @@ def run_ray(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[R
                     first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
                     yield _failed_outcome(job, f"ray task failed: {type(exc).__name__} {first}")
                     continue
-                if outcome.files is not None:
-                    _write_shipped(outcome)
-                yield RunOutcome(outcome.run_dir, outcome.ok, outcome.error, outcome.wall_s)
+                yield _received(job, outcome)
     finally:
         if started:
             ray.shutdown()
+
+
+def _read_input(name: str) -> tuple[str, bytes]:
+    return name, Path(name).read_bytes()
+
+
+def _received(job: RunJob, outcome: RunOutcome) -> RunOutcome:
+    """A worker's outcome, its shipped files written; a failure to write them fails this
+    run only."""
+    if outcome.files is not None:
+        try:
+            _write_shipped(outcome)
+        except (OSError, ValueError) as exc:
+            return _failed_outcome(job, f"writing the files the worker shipped failed: {exc}")
+    return RunOutcome(outcome.run_dir, outcome.ok, outcome.error, outcome.wall_s)
 
 
 def _clear_stale(out: Path) -> None:

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -258,3 +259,96 @@ def test_a_dying_worker_fails_only_its_own_run(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "seed-2" / "error.json").read_text())["error"].startswith(
         "the worker process died"
     )
+
+
+# --- a Ray cluster: what a worker on another machine ships back ---------------------------
+
+
+def test_a_remote_worker_is_handed_the_cost_table(tmp_path: Path) -> None:
+    """The table is read on the driver: the worker's machine does not have the file."""
+    import numpy as np
+
+    from learning.board import Board
+    from learning.task import format_cost_table, random_cost_table
+    from minarm_mj.experiments.sweep import execute_shipped, input_files
+    from minarm_mj.experiments.sweep_config import make_job, parse_plan
+
+    board = Board.from_spec("BW/WB")
+    text = format_cost_table(random_cost_table(board, np.random.default_rng(1))).encode()
+    table = tmp_path / "table.csv"
+    table.write_bytes(text)
+    plan = parse_plan(
+        {
+            "actions": 30,
+            "cost": str(table),
+            "agent": [{"name": "sarsa"}],
+            "board": [{"spec": "BW/WB", "start": [1, 0]}],
+        }
+    )
+    job = make_job(plan.cells[0], 0, tmp_path / "out")
+    assert input_files(job.argv) == [str(table)]
+    table.unlink()  # not on the worker's machine
+    outcome = execute_shipped(job, {str(table): text})
+    assert outcome.ok, outcome.error
+    assert outcome.files is not None and outcome.files["cost_table.csv"] == text
+
+
+def test_hidden_files_are_not_shipped_and_a_bad_file_fails_its_run_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run that fails after two checkpoints leaves checkpoint.npz's spare (a dot name):
+    it stays on the worker; a bad name from a worker fails that run, never the sweep, and
+    the old folder keeps its files (with the run's error.json)."""
+    import minarm_mj.experiments.sweep as sweep_module
+
+    def failing_train(job: RunJob, folder: Path, argv: object = None) -> tuple[bool, str]:
+        folder.mkdir(parents=True)
+        (folder / "episodes.csv").write_text("header\n")
+        (folder / ".checkpoint.npz.spare.tmp").write_bytes(b"spare")
+        return False, "boom"
+
+    monkeypatch.setattr(sweep_module, "_train", failing_train)
+    job = RunJob("cell", 0, str(tmp_path / "runs" / "cell" / "seed-0"), ())
+    outcome = sweep_module.execute_shipped(job)
+    assert outcome.files == {"episodes.csv": b"header\n"}
+    received = sweep_module._received(job, outcome)
+    assert (received.ok, received.error) == (False, "boom")
+    final = Path(job.run_dir)
+    assert (final / "episodes.csv").read_bytes() == b"header\n"
+    bad = RunOutcome(job.run_dir, True, None, 0.0, {".lock": b"", "summary.json": b"{}"})
+    received = sweep_module._received(job, bad)
+    assert not received.ok and "bad name: '.lock'" in (received.error or "")
+    assert sorted(p.name for p in final.parent.iterdir()) == ["seed-0"]  # no temporary left
+    assert not (final / "summary.json").exists()
+    new = RunOutcome(job.run_dir, True, None, 0.0, {"summary.json": b"{}"})
+    assert sweep_module._received(job, new).ok
+    assert sorted(p.name for p in final.iterdir()) == ["summary.json"]
+    assert sorted(p.name for p in final.parent.iterdir()) == ["seed-0"]
+
+
+def test_a_failed_move_into_place_keeps_the_old_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import minarm_mj.experiments.sweep as sweep_module
+
+    final = tmp_path / "runs" / "cell" / "seed-0"
+    final.mkdir(parents=True)
+    (final / "error.json").write_text("{}")
+    rename, replace = Path.rename, Path.replace
+
+    def refuse(move: Any) -> Any:
+        def moved(self: Path, target: Path) -> Path:
+            new = self.name.startswith(sweep_module.TMP_PREFIX) and "old" not in self.name
+            if Path(target) == final and new:  # the new folder, not the old one put back
+                raise OSError("the disk said no")
+            return move(self, target)
+
+        return moved
+
+    monkeypatch.setattr(Path, "rename", refuse(rename))
+    monkeypatch.setattr(Path, "replace", refuse(replace))
+    job = RunJob("cell", 0, str(final), ())
+    outcome = sweep_module._received(job, RunOutcome(str(final), True, None, 0.0, {"a.csv": b""}))
+    assert not outcome.ok and "the disk said no" in (outcome.error or "")
+    assert sorted(p.name for p in final.parent.iterdir()) == ["seed-0"]
+    assert sorted(p.name for p in final.iterdir()) == ["error.json"]
