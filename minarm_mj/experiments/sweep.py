@@ -38,6 +38,7 @@ from typing import Any
 
 from learning.lifecycle import RunFolderBusy, RunLock, clear_run, run_state
 from learning.runs import SUMMARY, write_atomic, write_json
+from minarm_mj.commands.train import STOP_SIGNALS
 from minarm_mj.experiments.results import ERROR, LOG, aggregate_sweep
 from minarm_mj.experiments.sweep_config import RunJob, SweepPlan
 
@@ -45,7 +46,7 @@ PLAN = "sweep.json"
 TMP_PREFIX = ".tmp-"
 POOL_ATTEMPTS = 2  # a run whose worker process died is tried once more
 STOPPING = threading.Event()  # set in a worker by Ctrl-C
-STOPPED = {128 + signal.SIGINT: "SIGINT", 128 + signal.SIGTERM: "SIGTERM"}  # train's exit codes
+STOPPED = {128 + s: signal.Signals(s).name for s in STOP_SIGNALS}  # train's exit codes
 TABLE_OPTION = "--cost-table"
 
 
@@ -78,7 +79,8 @@ def _train(
     renamed); its output goes to train.log.
 
     Only a run that exits 0 counts as finished: one stopped by a signal (train writes its
-    summary and exits 130 / 143) loses its summary.json, so a resumed sweep runs it again.
+    summary and exits 128 + the signal: 130, 143 or 129) loses its summary.json, so a
+    resumed sweep runs it again.
     """
     from minarm_mj import cli  # the worker's first job pays for the import, not the driver
 

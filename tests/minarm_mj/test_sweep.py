@@ -352,3 +352,18 @@ def test_a_failed_move_into_place_keeps_the_old_folder(
     assert not outcome.ok and "the disk said no" in (outcome.error or "")
     assert sorted(p.name for p in final.parent.iterdir()) == ["seed-0"]
     assert sorted(p.name for p in final.iterdir()) == ["error.json"]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_run_stopped_by_a_signal_is_recorded_as_stopped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, signum: int
+) -> None:
+    """train's exit code 128 + the signal, for each signal train stops on."""
+    import minarm_mj.experiments.sweep as sweep_module
+    from minarm_mj import cli
+
+    monkeypatch.setattr(cli, "main", lambda _argv: 128 + signum)
+    monkeypatch.setattr(sweep_module, "STOPPING", sweep_module.threading.Event())
+    ok, error = sweep_module._train(RunJob("cell", 0, str(tmp_path), ()), tmp_path / "run")
+    name = signal.Signals(signum).name
+    assert not ok and error == f"stopped by {name}; a resumed sweep runs it again"
