@@ -122,6 +122,12 @@ class CheckerboardEnv(gym.Env[dict[str, Any], np.int64]):
         options = options or {}
         if "state" in options:
             p, mask = (int(x) for x in options["state"])
+            n = self.geometry.n_cells
+            if not (0 <= p < n and 0 <= mask < 1 << n):
+                raise ValueError(
+                    f"options['state'] = ({p}, {mask}): the position must be a cell 0..{n - 1} "
+                    f"and the mask a subset of the {n} cells"
+                )
             start = State(p, mask & ~(1 << p))
         elif "start" in options:
             start = self.geometry.reset(self.geometry.index(*options["start"]))

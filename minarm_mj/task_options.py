@@ -54,8 +54,8 @@ def task_from_args(
     control_hz: float = DEFAULT_CONTROL_HZ,
 ) -> Task:
     """The task the options describe (eq. 9 and no slip when none is given)."""
-    if args.cost_table is not None and args.cost not in (None, "eq9"):
-        raise UsageError("give --cost-table or --cost arm-time, not both")
+    if args.cost_table is not None and args.cost is not None:
+        raise UsageError(f"give --cost-table or --cost {args.cost}, not both (the table is a cost)")
     slip = 0.0 if args.slip is None else args.slip
     if not (math.isfinite(slip) and 0.0 <= slip < 1.0):
         raise UsageError(f"--slip must lie in [0, 1), got {slip}")

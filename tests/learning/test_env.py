@@ -43,6 +43,9 @@ def test_reset_options_and_bad_input() -> None:
     env = CheckerboardEnv("BW/WB/BW/WB", "3,0")
     _, info = env.reset(options={"state": (0, 0b10)})
     assert env.geometry.state_from_index(info["state_index"]) == State(0, 0b10)
+    for bad in ((-1, 0b10), (8, 0b10), (0, 1 << 8), (0, -1)):
+        with pytest.raises(ValueError, match=r"the position must be a cell 0\.\.7"):
+            env.reset(options={"state": bad})
     with pytest.raises(ValueError):
         env.step(8)
     with pytest.raises(BoardSpecError):

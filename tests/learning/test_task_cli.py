@@ -78,6 +78,7 @@ def test_a_slipping_run_resumed_draws_the_slips_of_an_uninterrupted_one(
         (["--slip", "1.5"], "--slip must lie in [0, 1)"),
         (["--slip", "nan"], "--slip must lie in [0, 1)"),
         (["--cost-table", "a.csv", "--cost", "arm-time"], "not both"),
+        (["--cost-table", "a.csv", "--cost", "eq9"], "--cost eq9, not both"),
         (["--cost-table", "/nonexistent.csv"], "no such file"),
     ],
 )
