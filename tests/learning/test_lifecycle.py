@@ -235,8 +235,9 @@ def test_sighup_checkpoints_and_resume_reports_its_own_wall(tmp_path: Path, caps
     assert code == 0, err
     resumed = json.loads(out)
     assert resumed["real_actions"] == stopped + 20_000
-    # ms per real action of this process's 20k actions (not all of them over one action)
-    assert resumed["wall_ms_per_action"] < 0.5
+    # ms per real action of this process's 20k actions, not of all the run's
+    assert stopped > 0
+    assert resumed["wall_ms_per_action"] == pytest.approx(1e3 * resumed["wall_s"] / 20_000)
     assert len(read_episodes(run / "episodes.csv")) >= resumed["episodes"]
 
 
@@ -399,9 +400,18 @@ def test_a_finished_run_leaves_no_copy_or_spare(tmp_path: Path, capsys) -> None:
 
 
 def test_the_arm_checkpoints_every_episode_by_default(tmp_path: Path, capsys) -> None:
-    for backend, seconds in (("mujoco", 0.0), ("logic", 1.0)):
+    """The arm: one checkpoint at the start, one per ended episode, the final one. The logic
+    board: at most one a second, so far fewer than its hundreds of episodes."""
+    for backend, actions, seconds in (("mujoco", "20", 0.0), ("logic", "2000", 1.0)):
         run = tmp_path / backend
-        args = ["--backend", backend, "--actions", "0", "--no-plots", "--out", str(run)]
-        assert train(capsys, *args)[0] == 0
+        args = ["--backend", backend, "--actions", actions, "--no-plots", "--json"]
+        code, out, err = train(capsys, *args, "--out", str(run))
+        assert code == 0, err
         config = json.loads((run / "config.json").read_text())
         assert config["checkpoint_every"] == 1 and config["checkpoint_seconds"] == seconds
+        summary = json.loads(out)
+        assert summary["episodes"] >= 2
+        if backend == "mujoco":
+            assert summary["checkpoints"] == summary["episodes"] + 2
+        else:  # 2000 logic actions take well under a second, on any machine this runs on
+            assert summary["checkpoints"] < summary["episodes"] // 10
