@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -184,12 +182,37 @@ def test_it_plans_within_observe_so_its_compute_counts_the_planning() -> None:
     version = agent.version
     see(agent, START, 7, 7, 2.0)
     assert agent.version > version and agent._solutions  # re-planned, inside observe
+    # Every plan of a training run is made in a call the loop times as compute, and the
+    # re-plans in observe, though the run's check asks for the greedy policy first.
+    import learning.agents.structure as structure
+
+    agent, inside, plans = fresh(), [""], []
+    solve = structure.solve_subsets
+
+    def counted(*args: object, **kwargs: object) -> object:
+        plans.append(inside[0])
+        return solve(*args, **kwargs)
+
+    def timed(name: str) -> None:
+        method = getattr(agent, name)
+
+        def call(*args: object) -> object:
+            inside[0] = name
+            try:
+                return method(*args)
+            finally:
+                inside[0] = ""
+
+        setattr(agent, name, call)
+
+    for name in ("begin_episode", "act", "observe"):
+        timed(name)
     task = Task.make(BOARD, slip=0.05)
-    trainer = Trainer(LogicBoard(BOARD, task=task), fresh(), start=START, check_start=START)
-    t0 = time.perf_counter()
-    trainer.run(60)
-    wall = time.perf_counter() - t0
-    assert trainer.loop.compute_s > 0.5 * wall  # planning dominates, and is counted
+    trainer = Trainer(LogicBoard(BOARD, task=task), agent, start=START, check_start=START)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(structure, "solve_subsets", counted)
+        trainer.run(60)
+    assert "" not in plans and plans.count("observe") >= 5, plans
 
 
 def test_plans_kept_for_a_large_board_are_bounded() -> None:
