@@ -129,11 +129,23 @@ def test_gymnasium_env_takes_a_cost_table_and_slip(table_file: tuple[Path, np.nd
     env = gym.make("minarm/Checkerboard-v0", cost_table=str(path), slip=0.2)
     check_env(env.unwrapped)
 
-    def episode() -> list[tuple[int, float]]:
-        env.reset(seed=5)
-        return [(int(o["position"]), r) for o, r, *_ in (env.step(a) for a in (7, 4, 3, 0, 1))]
+    def episode() -> list[tuple[int, int, int, bool, float]]:
+        """(from, target, landed, target black, reward) of each move, cycling the cells."""
+        obs, _ = env.reset(seed=5)
+        moves = []
+        for i in range(40):
+            p, a, black = int(obs["position"]), (3 * i + 1) % 8, bool(obs["board"][(3 * i + 1) % 8])
+            obs, r, done, *_ = env.step(a)
+            moves.append((p, a, int(obs["position"]), black, float(r)))
+            if done:
+                obs, _ = env.reset()
+        return moves
 
-    assert episode() == episode()  # seeded slips
+    moves = episode()
+    assert moves == episode()  # seeded slips
+    assert any(landed != a for _, a, landed, _, _ in moves)  # slips are drawn
+    sent = [(p, a, r) for p, a, landed, black, r in moves if landed == a and black and p != a]
+    assert sent and all(r == -table[p, a] for p, a, r in sent)  # the table's cost, not eq. 9
     core = env.unwrapped.core
     assert core.task.slip == 0.2 and np.array_equal(core.task.cost, table)
     with pytest.raises(ValueError, match="must be positive"):
