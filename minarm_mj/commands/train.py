@@ -21,11 +21,13 @@ checkpoints, resume, finish) is `learning.lifecycle.RunFolder`'s.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import signal
 import statistics
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,7 +37,7 @@ from learning.agents import AGENTS, Agent, make_agent
 from learning.board import CONFIG_A_SPEC, CONFIG_A_START, Board, BoardSpecError, State, parse_start
 from learning.environment import Environment, LogicBoard
 from learning.lifecycle import RunFolder
-from learning.runs import provenance, write_atomic
+from learning.runs import RunFolderError, provenance, write_atomic
 from learning.task import TABLE_FILE, Task, format_cost_table, task_fields, task_from_config
 from learning.training import EpisodeRecord, Trainer, run_summary
 from minarm_mj.cli import UsageError
@@ -374,19 +376,51 @@ def _stop_on_signals(trainer: Trainer) -> Iterator[list[int]]:
 
 
 def _arm_summary(folder: Path) -> dict[str, Any]:
-    from minarm_mj.moves import MOVES, read_moves
+    """The arm's figures over all of moves.csv, read a row at a time, so memory does not grow
+    with the run: the median move time is taken over the times counted to the nanosecond
+    (they are whole physics steps: a few hundred distinct values, whatever K)."""
+    from minarm_mj.moves import FIXED, MOVES
 
-    table = read_moves(folder / MOVES)
+    path = folder / MOVES
+    col = [FIXED.index(k) for k in ("commanded", "touched", "settled", "move_time")]
+    moves = misses = wrong_cells = unsettled = 0
+    sim_s, times = 0.0, Counter[int]()
+    try:
+        with open(path, newline="") as f:
+            rows = csv.reader(f)
+            if tuple(next(rows, [])[: len(FIXED)]) != FIXED:
+                raise RunFolderError(f"{path}: not a moves record")
+            for row in rows:
+                commanded, touched, settled, move_time = (row[i] for i in col)
+                moves += 1
+                misses += touched == "-1"
+                wrong_cells += touched not in ("-1", commanded)
+                unsettled += settled == "0"
+                t = float(move_time)
+                sim_s += t
+                times[round(t * 1e9)] += 1
+    except (OSError, ValueError, IndexError) as exc:
+        raise RunFolderError(f"{path}: not a readable moves record ({exc})") from None
     return {
-        "moves": len(table.commanded),
-        "misses": table.misses,
-        "wrong_cells": table.wrong_cells,
-        "unsettled": int((table.settled == 0).sum()),
-        "sim_s": float(table.move_time.sum()),
-        "move_time_median_s": float(statistics.median(table.move_time))
-        if len(table.commanded)
-        else None,
+        "moves": moves,
+        "misses": misses,
+        "wrong_cells": wrong_cells,
+        "unsettled": unsettled,
+        "sim_s": sim_s,
+        "move_time_median_s": _median(times, moves) if moves else None,
     }
+
+
+def _median(counts: Counter[int], n: int) -> float:
+    """The median (in s) of `n` times counted in nanoseconds."""
+    middle, seen, low = (n - 1) // 2, 0, -1
+    for ns in sorted(counts):
+        seen += counts[ns]
+        if low < 0 and seen > middle:
+            low = ns
+        if seen > n // 2:
+            return (low + ns) / 2e9 if n % 2 == 0 else ns / 1e9
+    raise AssertionError("counts fewer than n")
 
 
 def _progress(run: RunFolder, trainer: Trainer, until: int) -> Callable[[], None]:

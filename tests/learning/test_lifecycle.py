@@ -415,3 +415,51 @@ def test_the_arm_checkpoints_every_episode_by_default(tmp_path: Path, capsys) ->
             assert summary["checkpoints"] == summary["episodes"] + 2
         else:  # 2000 logic actions take well under a second, on any machine this runs on
             assert summary["checkpoints"] < summary["episodes"] // 10
+
+
+def _moves_file(path: Path, n: int) -> None:
+    """A moves.csv of n rows: whole physics steps of 2 ms plus float noise, some misses, a
+    wrong cell, an unsettled move."""
+    from minarm_mj.moves import header
+
+    lines = [",".join(header(["j1", "j2"]))]
+    for i in range(n):
+        touched = -1 if i % 97 == 0 else 6 if i % 89 == 0 else i % 8
+        move_time = repr((500 + i % 41) * 0.002 + (i % 3) * 1e-13)
+        fields = [i + 1, 0, i + 1, i % 8, touched, int(i % 83 != 0), move_time, 0.5, 0.1, 0.2]
+        lines.append(",".join(map(str, fields)))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("n", [1, 2, 1000, 1001])
+def test_the_arm_summary_is_the_record_s(tmp_path: Path, n: int) -> None:
+    import numpy as np
+
+    from minarm_mj.commands.train import _arm_summary
+    from minarm_mj.moves import read_moves
+
+    _moves_file(tmp_path / "moves.csv", n)
+    table = read_moves(tmp_path / "moves.csv")
+    got = _arm_summary(tmp_path)
+    assert got["moves"] == n and got["misses"] == table.misses
+    assert got["wrong_cells"] == table.wrong_cells
+    assert got["unsettled"] == int((table.settled == 0).sum())
+    assert got["sim_s"] == pytest.approx(table.move_time.sum(), rel=1e-12)
+    assert got["move_time_median_s"] == pytest.approx(np.median(table.move_time), abs=1e-9)
+
+
+def test_the_arm_summary_reads_moves_in_bounded_memory(tmp_path: Path) -> None:
+    import tracemalloc
+
+    from minarm_mj.commands.train import _arm_summary
+
+    peaks = []
+    for n in (2_000, 40_000):
+        folder = tmp_path / str(n)
+        folder.mkdir()
+        _moves_file(folder / "moves.csv", n)
+        tracemalloc.start()
+        _arm_summary(folder)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.5 * peaks[0] + 50_000, peaks  # 20 times the rows
