@@ -163,6 +163,11 @@ def parse_start(text: str, board: Board) -> int:
     return board.index(r, c)
 
 
+def count_start_states(board: Board) -> int:
+    """How many `valid_start_states` there are, without listing them."""
+    return board.n_cells * ((1 << (board.n_cells - 1)) - 1)
+
+
 def valid_start_states(board: Board) -> list[State]:
     """All (p, mask) with a non-empty mask and p not in it (1016 on 4 x 2)."""
     n = board.n_cells

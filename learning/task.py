@@ -36,6 +36,36 @@ class CostTableError(ValueError):
     """A cost table (file or array) that does not fit the board or holds bad numbers."""
 
 
+def four_neighbours(board: Board) -> tuple[tuple[int, ...], ...]:
+    """Per cell, its 4-neighbours on the board (up, down, left, right): where a slip lands."""
+    rows, cols = board.rows, board.cols
+    out = []
+    for cell in range(board.n_cells):
+        r, c = divmod(cell, cols)
+        near = [(r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)]
+        out.append(tuple(i * cols + j for i, j in near if 0 <= i < rows and 0 <= j < cols))
+    return tuple(out)
+
+
+def neighbour_matrix(neighbours: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """`four_neighbours` as an (n, n) boolean matrix."""
+    near = np.zeros((len(neighbours), len(neighbours)), dtype=bool)
+    for cell, cells in enumerate(neighbours):
+        near[cell, list(cells)] = True
+    return near
+
+
+def slip_landing(near: np.ndarray, slip: float | np.ndarray) -> np.ndarray:
+    """The uniform-slip transition model: sent to a, the pointer lands on a with
+    probability 1 - slip (slip[a] per cell, if given so), else on a uniform 4-neighbour
+    (`near`, a `neighbour_matrix`); a cell with none (a 1 x 1 board) keeps it."""
+    count = near.sum(axis=1)
+    slip = np.broadcast_to(np.asarray(slip, dtype=float), count.shape)
+    model = np.where(near, (slip / np.maximum(count, 1))[:, None], 0.0)
+    np.fill_diagonal(model, np.where(count > 0, 1.0 - slip, 1.0))
+    return model
+
+
 @dataclass(frozen=True, eq=False)
 class Task:
     """Costs and landing rule of one board geometry; build it with `Task.make`."""
@@ -114,25 +144,12 @@ class Task:
     @cached_property
     def neighbours(self) -> tuple[tuple[int, ...], ...]:
         """Per cell, its 4-neighbours on the board (up, down, left, right)."""
-        rows, cols = self.board.rows, self.board.cols
-        out = []
-        for cell in range(self.n_cells):
-            r, c = divmod(cell, cols)
-            near = [(r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)]
-            out.append(tuple(i * cols + j for i, j in near if 0 <= i < rows and 0 <= j < cols))
-        return tuple(out)
+        return four_neighbours(self.board)
 
     @cached_property
     def landing(self) -> np.ndarray:
         """(n, n) probabilities: landing[a, b] = P(the pointer lands on b | sent to a)."""
-        n = self.n_cells
-        w = np.zeros((n, n))
-        for a, near in enumerate(self.neighbours):
-            if near:
-                w[a, a] = 1.0 - self.slip
-                w[a, list(near)] = self.slip / len(near)
-            else:  # a 1 x 1 board: nowhere to slip to
-                w[a, a] = 1.0
+        w = slip_landing(neighbour_matrix(self.neighbours), self.slip)
         w.setflags(write=False)
         return w
 

@@ -23,7 +23,7 @@ import statistics
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 from typing import Any
 
@@ -37,7 +37,7 @@ from learning.agents.base import (
     rng_from_array,
     rng_to_array,
 )
-from learning.board import Board, BoardSpecError, State, valid_start_states
+from learning.board import Board, BoardSpecError, State, count_start_states, valid_start_states
 from learning.environment import Environment, LogicBoard
 from learning.exact import optimal_return as exact_optimal_return
 from learning.metrics import episode_metrics
@@ -245,18 +245,19 @@ def greedy_policy_values(agent: Agent, task: Task, black: int) -> SubsetSolution
     targets = board.black_cells(black)
     k, n = len(targets), board.n_cells
     policy = np.full((n, 1 << k), -1, dtype=np.int64)
+    scored = SubsetSolution(tuple(targets), np.zeros(policy.shape), policy, 0)
     for m in range(1, 1 << k):
-        mask = sum(1 << c for j, c in enumerate(targets) if m >> j & 1)
+        mask = scored.board_mask(m)
         for p in range(n):
             policy[p, m] = agent.greedy_action(State(p, mask))
     values = evaluate_subsets(task.cost, task.v_b, task.landing, targets, policy)
-    return SubsetSolution(tuple(targets), values, policy, 0)
+    return replace(scored, values=values)
 
 
 def fraction_optimal(agent: Agent, board: Board, v_b: float, task: Task | None = None) -> float:
     """Protocol (b): the share of all valid start states whose greedy path (greedy policy,
     with slipping moves) is optimal."""
-    n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
+    n_valid = count_start_states(board)
     if n_valid > MAX_FRACTION_STATES:
         raise BoardSpecError(
             f"a {board.rows}x{board.cols} board has {n_valid} start states; scoring all of "
@@ -511,7 +512,7 @@ def run_summary(trainer: Trainer, wall_s: float) -> dict[str, Any]:
         out["optimal_return"] = optimal_return(board, check, trainer.v_b, task)
         out["greedy_optimal"] = trainer.optimal_now
     if trainer.start is None:
-        n_valid = board.n_cells * ((1 << (board.n_cells - 1)) - 1)
+        n_valid = count_start_states(board)
         if n_valid <= MAX_FRACTION_STATES:
             out["fraction_optimal"] = fraction_optimal(agent, board, trainer.v_b, task)
     if task is not None and not task.is_default:

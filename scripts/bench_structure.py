@@ -34,7 +34,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import random
 import sys
 import time
 from collections import Counter
@@ -143,13 +142,6 @@ def run_tabular_b(name: str, task: Task, seed: int, cap: int) -> dict:
     }
 
 
-def board_5x5(seed: int) -> tuple[Board, State]:
-    """10 black cells and a start cell off them, placed at random (as reproduce_paper)."""
-    cells = random.Random(seed).sample(range(25), 11)
-    board = Board(5, 5, sum(1 << c for c in cells[1:]))
-    return board, State(cells[0], board.black)
-
-
 def job(spec: tuple) -> tuple[str, str, int, dict]:
     """One run: (line, learner, seed, result)."""
     line, name, seed, *rest = spec
@@ -172,7 +164,7 @@ def job(spec: tuple) -> tuple[str, str, int, dict]:
             result = run_b(name, task, seed, rest[0])
     elif line == "arm_time_5x5_10_black":
         table, actions = rest
-        board, start = board_5x5(seed)
+        board, start = reproduce_paper.board_5x5(seed)
         task = Task.make(board, cost=table, cost_source="arm-time")
         result = run_a(name, board, task, start, seed, actions)
         result["start_or_black_on_cell"] = sorted([start.position, *board.black_cells()])

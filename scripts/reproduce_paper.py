@@ -140,13 +140,17 @@ def protocol_b(job: tuple[str, int, int]) -> dict[str, Any]:
     return {"agent": name, "seed": seed, "fraction_at": at, "first_full": first_full}
 
 
+def board_5x5(seed: int) -> tuple[Board, State]:
+    """10 black cells and a start cell off them, placed at random from the seed."""
+    cells = random.Random(seed).sample(range(25), 11)
+    board = Board(5, 5, sum(1 << c for c in cells[1:]))
+    return board, State(cells[0], board.black)
+
+
 def five_by_five(job: tuple[str, int]) -> dict[str, Any]:
     """A model-based learner, 5 x 5 board, 10 black cells placed at random, start off them."""
     name, seed = job
-    rng = random.Random(seed)
-    cells = rng.sample(range(25), 11)
-    board = Board(5, 5, sum(1 << c for c in cells[1:]))
-    start = State(cells[0], board.black)
+    board, start = board_5x5(seed)
     agent = make_agent(name, board, seed)
     trainer = Trainer(LogicBoard(board), agent, start=start, seed=seed, check_start=start)
     trainer.run(100)

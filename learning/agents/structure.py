@@ -61,6 +61,7 @@ import numpy as np
 
 from learning.agents.base import Agent, AgentStateError, require_array
 from learning.board import Board, BoardSpecError, State
+from learning.task import four_neighbours, neighbour_matrix, slip_landing
 from learning.value_iteration import SubsetSolution, solve_subsets
 
 COST_HYPOTHESES = ("constant", "squared_step", "abs_step", "landed_cell", "step", "move")
@@ -109,13 +110,7 @@ class StructureAgent(Agent):
         self.cost_tol = float(self.params["cost_tol"])
         n = board.n_cells
         self.partitions = cost_partitions(board)
-        near = np.zeros((n, n), dtype=bool)
-        for cell in range(n):
-            r, c = divmod(cell, board.cols)
-            for i, j in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
-                if 0 <= i < board.rows and 0 <= j < board.cols:
-                    near[cell, i * board.cols + j] = True
-        self._near = near
+        self._near = neighbour_matrix(four_neighbours(board))
         # What real transitions showed, per [colour landed on, from cell, landed cell].
         self.count = np.zeros((2, n, n), dtype=np.int64)
         self.total = np.zeros((2, n, n))
@@ -175,8 +170,8 @@ class StructureAgent(Agent):
         # (name, model to plan on, its maximum-likelihood fit, free parameters)
         fits: list[tuple[str, np.ndarray, np.ndarray, int]] = []
         if not np.any(landed[~(eye | self._near)]):
-            one = self._slip_model(np.full(n, pooled))
-            each = self._slip_model(own)
+            one = slip_landing(self._near, pooled)
+            each = slip_landing(self._near, own)
             fits.append((TRANSITION_HYPOTHESES[1], one, one, 1))
             fits.append((TRANSITION_HYPOTHESES[2], each, each, int(tried.sum())))
         counts = (landed + eye) / (tries + 1)[:, None]  # one pseudo-count on the target
@@ -186,13 +181,6 @@ class StructureAgent(Agent):
         scores = [_xlogp(landed, fit) - k * penalty for _, _, fit, k in fits]
         name, model, _, _ = fits[int(np.argmax(scores))]  # ties: the coarser one
         return name, pooled, model
-
-    def _slip_model(self, slip: np.ndarray) -> np.ndarray:
-        """Land on the target with probability 1 - slip[a], else on a uniform 4-neighbour."""
-        neighbours = self._near.sum(axis=1)
-        model = np.where(self._near, (slip / np.maximum(neighbours, 1))[:, None], 0.0)
-        np.fill_diagonal(model, np.where(neighbours > 0, 1.0 - slip, 1.0))
-        return model
 
     def hypotheses(self) -> dict[str, Any]:
         """The hypotheses in use: cost level per colour, transitions, estimated slip."""

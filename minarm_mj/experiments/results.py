@@ -22,11 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from learning.runs import CONFIG, SUMMARY, RunFolderError, read_json, write_atomic, write_json
+from learning.training import close_to
 from minarm_mj.experiments.sweep_config import SweepPlan, run_dir
 
 ERROR, LOG = "error.json", "train.log"
 RESULTS_CSV, SUMMARY_JSON = "results.csv", "summary.json"
-RETURN_ATOL = 1e-9
 METRICS = ("first_optimal", "final_greedy_return", "final_optimal", "fraction_optimal")
 TIMINGS = ("compute_ms_per_action", "wall_s")
 CSV_FIELDS = (
@@ -100,9 +100,7 @@ def run_values(summary: dict[str, Any], config: dict[str, Any]) -> dict[str, Any
     greedy = summary.get("greedy_return")
     final_optimal = None
     if optimum is not None:
-        final_optimal = greedy is not None and abs(greedy - optimum) <= RETURN_ATOL * max(
-            1.0, abs(optimum)
-        )
+        final_optimal = greedy is not None and close_to(greedy, optimum)
     board = str(config.get("board", ""))
     return {
         "agent": config.get("agent"),

@@ -5,7 +5,14 @@ from collections import Counter
 
 import pytest
 
-from learning.board import Board, BoardSpecError, State, parse_start, valid_start_states
+from learning.board import (
+    Board,
+    BoardSpecError,
+    State,
+    count_start_states,
+    parse_start,
+    valid_start_states,
+)
 from learning.training import random_start
 
 
@@ -68,3 +75,9 @@ def test_the_uniformity_check_rejects_a_sampler_biased_2_5x() -> None:
     draws = 186 * 200
     counts = Counter(rng.choices(valid, weights, k=draws))
     assert chi_square(counts, set(valid), draws) > CHI2_LIMIT_185
+
+
+def test_the_start_state_count_is_the_listing_s() -> None:
+    for rows, cols in ((1, 2), (2, 2), (4, 2), (3, 3)):
+        board = Board(rows, cols)
+        assert count_start_states(board) == len(valid_start_states(board))
