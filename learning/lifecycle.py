@@ -16,7 +16,8 @@ are `learning.runs`'; this module decides when what is written, so that:
   checkpoint.npz into place (`learning.runs.swap_in`) on the training thread, so once an
   episode's checkpoint call returns, a SIGKILL cannot lose it: what the OS holds outlives
   the process. It does not fsync: that guards against power loss, not SIGKILL, and costs
-  milliseconds (a checkpoint is ~1 ms of a ~25 ms arm episode). Against power loss
+  more than the whole checkpoint (README, "Run folders", gives what a checkpoint costs,
+  measured by scripts/bench_runs.py). Against power loss
   a copy, checkpoint.synced.npz, is made durable at the process's first checkpoint and
   then every SYNC_SECONDS, off the training thread (`CheckpointSyncer`: records fsync'd,
   then the copy written, fsync'd and renamed, then the folder fsync'd); the final

@@ -50,10 +50,10 @@ BACKENDS = ("mujoco", "logic")
 DEFAULT_AGENT = "predictive"
 DEFAULT_ACTIONS = 1000
 # On the arm a checkpoint follows every episode, so a SIGKILL loses at most the episode in
-# progress: it writes the learner's arrays (~160 kB for predictive on config A) in about a
-# millisecond, a few per cent of an arm episode (scripts/bench_runs.py). A logic-board
-# episode takes microseconds, so there a checkpoint waits for an episode that ends at least a
-# second after the last one (a SIGKILL loses at most that second and the episode in hand).
+# progress (what that costs: README, "Run folders", measured by scripts/bench_runs.py). A
+# logic-board episode takes microseconds, so there a checkpoint waits for an episode that
+# ends at least a second after the last one (a SIGKILL loses at most that second and the
+# episode in hand).
 DEFAULT_CHECKPOINT_EVERY = 1
 DEFAULT_CHECKPOINT_SECONDS = {"mujoco": 0.0, "logic": 1.0}
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
