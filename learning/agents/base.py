@@ -245,6 +245,9 @@ def require_transitions(
     )
 
 
+SPARSE_START_ROWS = 64  # a sparse table's first room for rows; it doubles when full
+
+
 class QTable:
     """Action values Q(s, a): dense numpy rows where they fit, a dict of rows otherwise.
 
@@ -275,7 +278,12 @@ class QTable:
             self.q = rng.uniform(0.0, self.init_scale, (board.n_states, n))
             self.greedy: list[int] | dict[int, int] = self.q.argmax(axis=1).tolist()
         else:
+            # Rows in the order first met, in one growing array (a checkpoint copies it in
+            # one piece, where sorting and stacking the rows grew with the states met);
+            # `rows` maps a state to its row, a view into it.
             self.rows: dict[int, np.ndarray] = {}
+            self._keys: list[int] = []
+            self._values = np.empty((SPARSE_START_ROWS, n))
             self.greedy = {}
 
     def row(self, s: int) -> np.ndarray:
@@ -283,9 +291,24 @@ class QTable:
             return self.q[s]
         r = self.rows.get(s)
         if r is None:
-            r = np.random.default_rng((self.seed, s)).uniform(0.0, self.init_scale, self.n_actions)
-            self.rows[s] = r
+            fresh = np.random.default_rng((self.seed, s)).uniform(
+                0.0, self.init_scale, self.n_actions
+            )
+            r = self._append(s, fresh)
             self.greedy[s] = int(r.argmax())
+        return r
+
+    def _append(self, s: int, values: np.ndarray) -> np.ndarray:
+        i = len(self._keys)
+        if i == len(self._values):  # twice the room, and every row's view moved there
+            grown = np.empty((2 * i, self.n_actions))
+            grown[:i] = self._values
+            self._values = grown
+            for j, key in enumerate(self._keys):
+                self.rows[key] = grown[j]
+        self._values[i] = values
+        self._keys.append(s)
+        self.rows[s] = r = self._values[i]
         return r
 
     def best(self, s: int) -> int:
@@ -316,9 +339,8 @@ class QTable:
     def arrays(self) -> dict[str, np.ndarray]:
         if self.dense:
             return {"q": self.q.copy()}
-        order = sorted(self.rows)
-        values = np.array([self.rows[k] for k in order]).reshape(-1, self.n_actions)
-        return {"q_keys": ints_array(order, (-1,)), "q_values": values}
+        n = len(self._keys)
+        return {"q_keys": ints_array(self._keys, (-1,)), "q_values": self._values[:n].copy()}
 
     def load(self, arrays: Mapping[str, np.ndarray], n_states: int) -> None:
         if self.dense:
@@ -330,9 +352,13 @@ class QTable:
             values = require_array(arrays, "q_values", "f", (len(keys), self.n_actions))
             if len(keys) and (keys.min() < 0 or keys.max() >= n_states):
                 raise AgentStateError("agent array 'q_keys' holds states outside the board")
-            self.rows = {
-                int(k): v.astype(float).copy() for k, v in zip(keys.tolist(), values, strict=True)
-            }
+            order = [int(k) for k in keys.tolist()]
+            if len(set(order)) != len(order):
+                raise AgentStateError("agent array 'q_keys' holds a state twice")
+            self.rows, self._keys = {}, []
+            self._values = np.empty((max(SPARSE_START_ROWS, len(order)), self.n_actions))
+            for k, v in zip(order, values.astype(float), strict=True):
+                self._append(k, v)
             self.greedy = {k: int(v.argmax()) for k, v in self.rows.items()}
         self.version += 1
 

@@ -290,3 +290,37 @@ def test_predictive_virtual_update_is_checked_and_stored() -> None:
     trainer.run(300)
     for key, value in a.state_arrays().items():
         np.testing.assert_array_equal(value, b.state_arrays()[key], err_msg=key)
+
+
+def test_a_sparse_table_keeps_its_rows_as_it_grows_and_round_trips() -> None:
+    """Rows live in one array that doubles when full: updates before and after a growth
+    land in what arrays() stores, in the order the states were met, and load gives the
+    same table back (a state stored twice is refused)."""
+    from learning.agents import AgentStateError
+    from learning.agents.base import SPARSE_START_ROWS
+
+    board = Board(5, 5)
+    table = QTable(board, 0, 0.01, "sparse")
+    rng = random.Random(1)
+    met: list[int] = []
+    for _ in range(5 * SPARSE_START_ROWS):
+        s = rng.randrange(board.n_states)
+        if s not in met:
+            met.append(s)
+        table.update(s, rng.randrange(25), rng.uniform(-1, 1))
+        old = met[rng.randrange(len(met))]
+        table.update(old, rng.randrange(25), rng.uniform(-1, 1))
+    arrays = table.arrays()
+    assert arrays["q_keys"].tolist() == met
+    for s, values in zip(met, arrays["q_values"], strict=True):
+        np.testing.assert_array_equal(values, table.row(s))
+        assert table.best(s) == int(values.argmax())
+    again = QTable(board, 0, 0.01, "sparse")
+    again.load(arrays, board.n_states)
+    for key, value in again.arrays().items():
+        np.testing.assert_array_equal(value, arrays[key], err_msg=key)
+    again.update(met[0], 3, 0.5)  # a loaded table's rows are its own
+    assert again.row(met[0])[3] == arrays["q_values"][0, 3] + 0.5
+    twice = {"q_keys": arrays["q_keys"][[0, 0]], "q_values": arrays["q_values"][:2]}
+    with pytest.raises(AgentStateError, match="twice"):
+        again.load(twice, board.n_states)
