@@ -16,7 +16,8 @@ are `learning.runs`'; this module decides when what is written, so that:
   checkpoint.npz into place (`learning.runs.swap_in`) on the training thread, so once an
   episode's checkpoint call returns, a SIGKILL cannot lose it: what the OS holds outlives
   the process. It does not fsync: that guards against power loss, not SIGKILL, and costs
-  milliseconds (a checkpoint is ~1 ms of a ~25 ms arm episode). Against power loss
+  more than the whole checkpoint (README, "Run folders", gives what a checkpoint costs,
+  measured by scripts/bench_runs.py). Against power loss
   a copy, checkpoint.synced.npz, is made durable at the process's first checkpoint and
   then every SYNC_SECONDS, off the training thread (`CheckpointSyncer`: records fsync'd,
   then the copy written, fsync'd and renamed, then the folder fsync'd); the final
@@ -397,11 +398,15 @@ class RunFolder:
 
     def begin(self) -> None:
         """Start writing: clear what a killed writer left, open the episode record (cut
-        back to the checkpoint on a resume, and the learning curve rebuilt from it)."""
+        back to the checkpoint on a resume, and the learning curve rebuilt from it). A
+        resumed run's summary and agent.npz go first: they describe a moment the run is
+        leaving, and would outlive a kill before the new ones are written."""
         clear_temporaries(self.folder)
         if self.resumed is None:
             self.episodes = RecordLog(record_path(self.folder, "episodes"), EPISODE_FIELDS)
             return
+        for name in (SUMMARY, AGENT):
+            (self.folder / name).unlink(missing_ok=True)
         kept = self.resumed.rows.get("episodes", -1)
         if kept != self.resumed.loop.episodes:
             raise RunFolderError(
@@ -531,9 +536,17 @@ def run_state(folder: Path) -> str:
         return "running"
     try:
         summary = read_json(folder / SUMMARY) if (folder / SUMMARY).is_file() else None
+        actions = read_json(folder / CONFIG).get("actions") if summary is not None else None
     except RunFolderError:
-        summary = None
-    if summary is not None and not summary.get("interrupted"):
+        summary = actions = None
+    done = None if summary is None else summary.get("real_actions")
+    if (
+        summary is not None
+        and not summary.get("interrupted")
+        and isinstance(done, int)
+        and isinstance(actions, int)
+        and done >= actions
+    ):
         return "finished"
     return "unfinished"
 

@@ -14,7 +14,7 @@ import pytest
 from learning.runs import RunFolderError, load_checkpoint, read_episodes
 from learning.training import EpisodeRecord
 from minarm_mj.cli import main
-from tests.learning.cli_helpers import cli
+from tests.learning.cli_helpers import cli, one_line_error
 
 LOGIC = ["--backend", "logic", "--agent", "sarsa", "--no-plots", "--json"]
 
@@ -75,6 +75,19 @@ def test_resume_cuts_the_records_back_and_clears_temporaries(tmp_path: Path, cap
     assert code == 0 and json.loads(out)["real_actions"] == 3000, err
 
 
+def test_resume_refuses_fewer_actions_than_done(tmp_path: Path, capsys) -> None:
+    """--actions below the real actions already done would "finish" at once and record a
+    length the run has passed: refused once the checkpoint says how far it got."""
+    run = tmp_path / "run"
+    assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    code, _, err = train(capsys, "--resume", str(run), "--actions", "999")
+    one_line_error(code, err, "--actions 999", "1000 real actions")
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # lock released too
+    code, out, err = train(capsys, "--resume", str(run), "--actions", "1000", "--json")
+    assert code == 0 and json.loads(out)["real_actions"] == 1000, err
+
+
 def test_truncate_record_keeps_whole_rows_only(tmp_path: Path) -> None:
     from learning.lifecycle import RecordLog, truncate_record
 
@@ -120,13 +133,14 @@ def _spawn(args: list[str], cwd: Path) -> subprocess.Popen[str]:
     )
 
 
-def _wait_for_checkpoint(run: Path, proc: subprocess.Popen[str]) -> None:
+def _wait_for_checkpoint(run: Path, proc: subprocess.Popen[str], beyond: int = 0) -> None:
+    """Until `proc` has checkpointed more than `beyond` real actions."""
     deadline = time.monotonic() + 60
     while True:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "no checkpoint appeared"
         try:
-            if load_checkpoint(run)[0].loop.real_actions > 0:
+            if load_checkpoint(run)[0].loop.real_actions > beyond:
                 return
         except RunFolderError:
             pass
@@ -152,6 +166,37 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path: Path, capsys) ->
     assert config["seed"] == summary["seed"] == 0 and json.loads(out)["interrupted"]
     assert not (run / ".lock").exists()  # released on the way out
     assert main(["train", "--resume", str(run), "--actions", str(summary["real_actions"])]) == 0
+
+
+def test_a_killed_resume_of_a_finished_run_is_not_finished(tmp_path: Path, capsys) -> None:
+    """Resumed for more actions and killed, a finished run keeps no summary or agent.npz of
+    its old length, and a sweep sees it unfinished."""
+    from learning.lifecycle import run_state
+
+    run = tmp_path / "run"
+    assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
+    assert run_state(run) == "finished"
+    args = ["--resume", str(run), "--actions", "1000000000", "--checkpoint-seconds", "0"]
+    proc = _spawn(args, tmp_path)
+    try:
+        _wait_for_checkpoint(run, proc, beyond=1000)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+    assert not (run / "summary.json").exists() and not (run / "agent.npz").exists()
+    assert run_state(run) == "unfinished"
+
+
+def test_a_summary_short_of_the_config_actions_is_unfinished(tmp_path: Path, capsys) -> None:
+    from learning.lifecycle import run_state
+
+    run = tmp_path / "run"
+    assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "actions": 1001}))
+    assert run_state(run) == "unfinished"
+    (run / "config.json").write_text(json.dumps(config))
+    assert run_state(run) == "finished"
 
 
 def test_lock_is_exclusive_and_released(tmp_path: Path) -> None:
@@ -190,8 +235,9 @@ def test_sighup_checkpoints_and_resume_reports_its_own_wall(tmp_path: Path, caps
     assert code == 0, err
     resumed = json.loads(out)
     assert resumed["real_actions"] == stopped + 20_000
-    # ms per real action of this process's 20k actions (not all of them over one action)
-    assert resumed["wall_ms_per_action"] < 0.5
+    # ms per real action of this process's 20k actions, not of all the run's
+    assert stopped > 0
+    assert resumed["wall_ms_per_action"] == pytest.approx(1e3 * resumed["wall_s"] / 20_000)
     assert len(read_episodes(run / "episodes.csv")) >= resumed["episodes"]
 
 
@@ -314,12 +360,16 @@ def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys)
     from learning.runs import SYNCED_CHECKPOINT
     from learning.training import EPISODE_FIELDS
 
-    args = [*LOGIC, "--checkpoint-seconds", "0", "--seed", "2"]
-    assert train(capsys, *args, "--actions", "20000", "--out", str(tmp_path / "full"))[0] == 0
     killed = tmp_path / "killed"
     _kill_after_a_checkpoint(killed, tmp_path)
     synced = load_checkpoint(killed, SYNCED_CHECKPOINT)[0]
-    assert load_checkpoint(killed)[0].loop.real_actions > synced.loop.real_actions
+    done = load_checkpoint(killed)[0].loop.real_actions
+    assert done > synced.loop.real_actions
+    # Where the kill landed depends on the machine's load: the reference run, uninterrupted,
+    # goes as far as every resume must (past the newest checkpoint, whichever is taken).
+    until = str(done + 2000)
+    args = [*LOGIC, "--checkpoint-seconds", "0", "--seed", "2"]
+    assert train(capsys, *args, "--actions", until, "--out", str(tmp_path / "full"))[0] == 0
     damaged, cut, older = tmp_path / "damaged", tmp_path / "cut", tmp_path / "older"
     for run in (damaged, cut, older):
         shutil.copytree(killed, run)
@@ -332,10 +382,10 @@ def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys)
     (older / "newer").rename(older / SYNCED_CHECKPOINT)
     cases = ((damaged, "not a valid NPZ"), (cut, "the checkpoint counted"), (older, "older than"))
     for run, why in cases:
-        code, out, err = train(capsys, "--resume", str(run), "--actions", "20000", "--json")
+        code, out, err = train(capsys, "--resume", str(run), "--actions", until, "--json")
         assert code == 0, err
         assert why in err and "resuming from the last synced checkpoint" in err
-        assert json.loads(out)["real_actions"] == 20000
+        assert json.loads(out)["real_actions"] == int(until)
         full = (tmp_path / "full" / "episodes.csv").read_bytes()
         assert (run / "episodes.csv").read_bytes() == full
         assert not (run / SYNCED_CHECKPOINT).exists()  # a finished run has no use for it
@@ -350,9 +400,66 @@ def test_a_finished_run_leaves_no_copy_or_spare(tmp_path: Path, capsys) -> None:
 
 
 def test_the_arm_checkpoints_every_episode_by_default(tmp_path: Path, capsys) -> None:
-    for backend, seconds in (("mujoco", 0.0), ("logic", 1.0)):
+    """The arm: one checkpoint at the start, one per ended episode, the final one. The logic
+    board: at most one a second, so far fewer than its hundreds of episodes."""
+    for backend, actions, seconds in (("mujoco", "20", 0.0), ("logic", "2000", 1.0)):
         run = tmp_path / backend
-        args = ["--backend", backend, "--actions", "0", "--no-plots", "--out", str(run)]
-        assert train(capsys, *args)[0] == 0
+        args = ["--backend", backend, "--actions", actions, "--no-plots", "--json"]
+        code, out, err = train(capsys, *args, "--out", str(run))
+        assert code == 0, err
         config = json.loads((run / "config.json").read_text())
         assert config["checkpoint_every"] == 1 and config["checkpoint_seconds"] == seconds
+        summary = json.loads(out)
+        assert summary["episodes"] >= 2
+        if backend == "mujoco":
+            assert summary["checkpoints"] == summary["episodes"] + 2
+        else:  # 2000 logic actions take well under a second, on any machine this runs on
+            assert summary["checkpoints"] < summary["episodes"] // 10
+
+
+def _moves_file(path: Path, n: int) -> None:
+    """A moves.csv of n rows: whole physics steps of 2 ms plus float noise, some misses, a
+    wrong cell, an unsettled move."""
+    from minarm_mj.moves import header
+
+    lines = [",".join(header(["j1", "j2"]))]
+    for i in range(n):
+        touched = -1 if i % 97 == 0 else 6 if i % 89 == 0 else i % 8
+        move_time = repr((500 + i % 41) * 0.002 + (i % 3) * 1e-13)
+        fields = [i + 1, 0, i + 1, i % 8, touched, int(i % 83 != 0), move_time, 0.5, 0.1, 0.2]
+        lines.append(",".join(map(str, fields)))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("n", [1, 2, 1000, 1001])
+def test_the_arm_summary_is_the_record_s(tmp_path: Path, n: int) -> None:
+    import numpy as np
+
+    from minarm_mj.commands.train import _arm_summary
+    from minarm_mj.moves import read_moves
+
+    _moves_file(tmp_path / "moves.csv", n)
+    table = read_moves(tmp_path / "moves.csv")
+    got = _arm_summary(tmp_path)
+    assert got["moves"] == n and got["misses"] == table.misses
+    assert got["wrong_cells"] == table.wrong_cells
+    assert got["unsettled"] == int((table.settled == 0).sum())
+    assert got["sim_s"] == pytest.approx(table.move_time.sum(), rel=1e-12)
+    assert got["move_time_median_s"] == pytest.approx(np.median(table.move_time), abs=1e-9)
+
+
+def test_the_arm_summary_reads_moves_in_bounded_memory(tmp_path: Path) -> None:
+    import tracemalloc
+
+    from minarm_mj.commands.train import _arm_summary
+
+    peaks = []
+    for n in (2_000, 40_000):
+        folder = tmp_path / str(n)
+        folder.mkdir()
+        _moves_file(folder / "moves.csv", n)
+        tracemalloc.start()
+        _arm_summary(folder)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.5 * peaks[0] + 50_000, peaks  # 20 times the rows
