@@ -147,6 +147,34 @@ def _wait_for_checkpoint(run: Path, proc: subprocess.Popen[str], beyond: int = 0
         time.sleep(0.01)
 
 
+def _kill_past(run: Path, proc: subprocess.Popen[str], beyond: int) -> int:
+    """SIGKILL `proc` once episodes.csv records more than `beyond` + 2000 real actions; the
+    checkpoint's real actions then. With a checkpoint after every episode (microseconds
+    apart on the logic board) a reader cannot load checkpoint.npz while the run goes on
+    (`swap_in` overwrites the file it holds two swaps later), so the append-only record is
+    watched instead; records reach the file before the checkpoint that counts them, which
+    follows within one episode."""
+    deadline = time.monotonic() + 60
+    try:
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run recorded no episodes"
+            try:
+                lines = (run / "episodes.csv").read_bytes()[-200:].splitlines()
+                recorded = int(lines[-2].split(b",")[1]) if len(lines) > 2 else 0
+            except (FileNotFoundError, ValueError, IndexError):
+                recorded = 0
+            if recorded > beyond + 2000:
+                break
+            time.sleep(0.01)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+    done = load_checkpoint(run)[0].loop.real_actions
+    assert done > beyond
+    return done
+
+
 def test_a_second_writer_is_refused_naming_the_holder(tmp_path: Path, capsys) -> None:
     run = tmp_path / "run"
     args = [*LOGIC, "--actions", "1000000000", "--checkpoint-seconds", "0"]
@@ -177,12 +205,7 @@ def test_a_killed_resume_of_a_finished_run_is_not_finished(tmp_path: Path, capsy
     assert train(capsys, *LOGIC, "--actions", "1000", "--out", str(run))[0] == 0
     assert run_state(run) == "finished"
     args = ["--resume", str(run), "--actions", "1000000000", "--checkpoint-seconds", "0"]
-    proc = _spawn(args, tmp_path)
-    try:
-        _wait_for_checkpoint(run, proc, beyond=1000)
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=60)
+    _kill_past(run, _spawn(args, tmp_path), beyond=1000)
     assert not (run / "summary.json").exists() and not (run / "agent.npz").exists()
     assert run_state(run) == "unfinished"
 
@@ -341,14 +364,9 @@ def test_swap_in_trades_files_and_falls_back_to_a_rename(tmp_path: Path, monkeyp
     assert [p.name for p in tmp_path.iterdir()] == ["c.bin"]
 
 
-def _kill_after_a_checkpoint(run: Path, cwd: Path) -> None:
+def _kill_after_a_checkpoint(run: Path, cwd: Path) -> int:
     args = [*LOGIC, "--actions", "1000000000", "--checkpoint-seconds", "0", "--seed", "2"]
-    proc = _spawn([*args, "--out", str(run)], cwd)
-    try:
-        _wait_for_checkpoint(run, proc)
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=60)
+    return _kill_past(run, _spawn([*args, "--out", str(run)], cwd), beyond=0)
 
 
 def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys) -> None:
@@ -361,9 +379,8 @@ def test_after_a_power_loss_resume_takes_the_synced_copy(tmp_path: Path, capsys)
     from learning.training import EPISODE_FIELDS
 
     killed = tmp_path / "killed"
-    _kill_after_a_checkpoint(killed, tmp_path)
+    done = _kill_after_a_checkpoint(killed, tmp_path)
     synced = load_checkpoint(killed, SYNCED_CHECKPOINT)[0]
-    done = load_checkpoint(killed)[0].loop.real_actions
     assert done > synced.loop.real_actions
     # Where the kill landed depends on the machine's load: the reference run, uninterrupted,
     # goes as far as every resume must (past the newest checkpoint, whichever is taken).
